@@ -1,0 +1,211 @@
+"""The paper's models, one definition each, evaluated by numpy or by CasADi from the same code.
+
+Every function here takes plain floats, numpy arrays or CasADi symbols (SX/MX/DM). The math
+primitives are picked from the argument type, so the SUMO-side BLOV step and the optimiser's
+prediction model are literally the same expressions.
+
+Conventions: positions x [m] grow in the direction of travel; the headway of vehicle i is the
+front-bumper difference ``x[i-1] - x[i]`` (vehicle length included), as in eq. 3.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import casadi as ca
+import numpy as np
+
+from .params import Params
+
+_CASADI_TYPES = (ca.SX, ca.MX, ca.DM)
+
+
+def _is_symbolic(*args: Any) -> bool:
+    return any(isinstance(a, _CASADI_TYPES) for a in args)
+
+
+def _tanh(x: Any) -> Any:
+    return ca.tanh(x) if _is_symbolic(x) else np.tanh(x)
+
+
+def _sqrt(x: Any) -> Any:
+    return ca.sqrt(x) if _is_symbolic(x) else np.sqrt(x)
+
+
+def _fmax(x: Any, y: Any) -> Any:
+    return ca.fmax(x, y) if _is_symbolic(x, y) else np.maximum(x, y)
+
+
+# --- OV functions and BLOV (eq. 3-5) -----------------------------------------------------
+
+def ov_forward(headway_m: Any, params: Params) -> Any:
+    """Forward-looking OV function V_F [m/s] of the headway to the leader (eq. 4)."""
+    return params.p * params.v_max_forward_mps / 2.0 * (
+        _tanh(headway_m - params.h_c_m) + np.tanh(params.h_c_m))
+
+
+def ov_backward(headway_m: Any, params: Params) -> Any:
+    """Backward-looking OV function V_B [m/s] of the headway to the follower (eq. 5); <= 0."""
+    return -(1.0 - params.p) * params.v_max_backward_mps / 2.0 * (
+        _tanh(headway_m - params.h_c_m) + np.tanh(params.h_c_m))
+
+
+def ov_forward_free(params: Params) -> float:
+    """Limit of V_F for an infinite headway (no leader in range) [m/s]."""
+    return params.p * params.v_max_forward_mps / 2.0 * (1.0 + np.tanh(params.h_c_m))
+
+
+def ov_backward_free(params: Params) -> float:
+    """Limit of V_B for an infinite headway (no follower in range) [m/s]."""
+    return -(1.0 - params.p) * params.v_max_backward_mps / 2.0 * (1.0 + np.tanh(params.h_c_m))
+
+
+def blov_acceleration(speed_mps: Any, headway_front_m: Any, headway_back_m: Any,
+                      params: Params) -> Any:
+    """BLOV acceleration [m/s^2] (eq. 3).
+
+    ``headway_front_m`` = x_{i-1} - x_i and ``headway_back_m`` = x_i - x_{i+1}, both front-bumper
+    differences [m]. Pass ``np.inf`` for a missing leader or follower: the OV function then takes
+    its free-road limit (numpy only; symbolic callers always have both neighbours).
+    """
+    if _is_symbolic(speed_mps, headway_front_m, headway_back_m):
+        vf = ov_forward(headway_front_m, params)
+        vb = ov_backward(headway_back_m, params)
+    else:
+        hf = np.asarray(headway_front_m, dtype=float)
+        hb = np.asarray(headway_back_m, dtype=float)
+        vf = np.where(np.isinf(hf), ov_forward_free(params),
+                      ov_forward(np.where(np.isinf(hf), 0.0, hf), params))
+        vb = np.where(np.isinf(hb), ov_backward_free(params),
+                      ov_backward(np.where(np.isinf(hb), 0.0, hb), params))
+        if np.ndim(vf) == 0 and np.ndim(vb) == 0 and np.ndim(speed_mps) == 0:
+            vf, vb = float(vf), float(vb)
+    return params.sensitivity_per_s * (vf + vb - speed_mps)
+
+
+def equilibrium_speed(headway_m: Any, params: Params) -> Any:
+    """BLOV equilibrium speed [m/s] of a uniform platoon with this headway (F(d, 0, v) = 0)."""
+    return ov_forward(headway_m, params) + ov_backward(headway_m, params)
+
+
+def equilibrium_headway(speed_mps: Any, params: Params) -> Any:
+    """Inverse of :func:`equilibrium_speed` (eq. 14) [m]; NaN where no equilibrium exists.
+
+    With v_max^F = v_max^B = v_max, eq. 14 reads
+    ``d = artanh(v / ((2p-1) v_max/2) - tanh(h_c)) + h_c``. The general form with different
+    forward and backward maxima uses K = (p v_max^F - (1-p) v_max^B)/2.
+    """
+    k = _equilibrium_gain(params)
+    arg = np.asarray(speed_mps, dtype=float) / k - np.tanh(params.h_c_m)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(np.abs(arg) < 1.0, np.arctanh(np.clip(arg, -1 + 1e-300, 1 - 1e-16)), np.nan)
+    out = out + params.h_c_m
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def _equilibrium_gain(params: Params) -> float:
+    k = (params.p * params.v_max_forward_mps - (1.0 - params.p) * params.v_max_backward_mps) / 2.0
+    if k <= 0:
+        raise ValueError("BLOV has no positive equilibrium speed for these parameters "
+                         f"(p={params.p}, v_max^F={params.v_max_forward_mps}, "
+                         f"v_max^B={params.v_max_backward_mps})")
+    return k
+
+
+class TerminalVelocity(NamedTuple):
+    v_star_mps: float
+    """Optimal equilibrium (terminal) speed v* [m/s] of eq. 13."""
+    d_star_m: float
+    """Equilibrium headway d* [m] at v* (front-bumper difference)."""
+
+
+def terminal_velocity(params: Params) -> TerminalVelocity:
+    """v* and d* of eq. 13-14: the equilibrium maximising vehicles per green, n = v T / d.
+
+    T_green is a constant factor, so the argmax maximises v(d)/d with v(d) = K [tanh(d-h_c) +
+    tanh(h_c)]. The first-order condition v'(d) d = v(d) reads
+    ``g(d) = d sech^2(d-h_c) - tanh(d-h_c) - tanh(h_c) = 0``; it does not depend on K (hence d*
+    is the same for every p). g is positive at d = 0 and decreasing past its root, which is found
+    by bisection to machine precision (no scanning).
+    """
+    k = _equilibrium_gain(params)
+    hc = params.h_c_m
+    th_hc = np.tanh(hc)
+
+    def g(d: float) -> float:
+        t = np.tanh(d - hc)
+        return d * (1.0 - t * t) - t - th_hc
+
+    lo, hi = max(hc, 1e-9), hc + 50.0   # g(hc) = hc - tanh(hc) > 0 for hc > 0; g(hc+50) < 0
+    if g(lo) <= 0:
+        lo = 1e-9
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if g(mid) > 0:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-13:
+            break
+    d_star = 0.5 * (lo + hi)
+    v_star = k * (np.tanh(d_star - hc) + th_hc)
+    return TerminalVelocity(float(v_star), float(d_star))
+
+
+# --- CAV double integrator (eq. 6-7) ------------------------------------------------------
+
+def cav_derivative(position_m: Any, speed_mps: Any, accel_mps2: Any) -> tuple[Any, Any]:
+    """(dx/dt, dv/dt) of a CAV: x' = v, v' = u (eq. 6-7)."""
+    del position_m
+    return speed_mps, accel_mps2
+
+
+# --- Akcelik fuel model (eq. 11-12) -------------------------------------------------------
+
+def _smooth_pos(x: Any, eps: float) -> Any:
+    """Smooth max(0, x): 0.5 (x + sqrt(x^2 + eps^2)); error in [0, eps/2]."""
+    return 0.5 * (x + _sqrt(x * x + eps * eps))
+
+
+def tractive_power_kw(speed_mps: Any, accel_mps2: Any, params: Params,
+                      smooth_eps_kw: float | None = None) -> Any:
+    """Total tractive power P_T [kW] of eq. 12, clipped at zero.
+
+    d1 v + d2 v^2 + d3 v^3 are kN * m/s = kW; m a v is in W and is divided by 1000.
+    With ``smooth_eps_kw`` the clip at zero is replaced by a smooth maximum whose error is at most
+    ``smooth_eps_kw / 2`` (for the optimiser; the plant uses the exact clip).
+    """
+    v, a = speed_mps, accel_mps2
+    raw = (params.drag_d1_kn * v + params.drag_d2_kn_per_mps * v * v
+           + params.drag_d3_kn_per_mps2 * v * v * v + params.mass_kg * a * v / 1000.0)
+    if smooth_eps_kw is None:
+        return _fmax(raw, 0.0)
+    return _smooth_pos(raw, smooth_eps_kw)
+
+
+def akcelik_fuel_rate(speed_mps: Any, accel_mps2: Any, params: Params,
+                      smooth_eps: float | None = None) -> Any:
+    """Akcelik's instantaneous fuel rate G [mL/s] (eq. 11), vectorised over numpy arrays.
+
+    G = alpha + beta_1 P_T + beta_2 (m/1000) a^2 v  (the last term only while a > 0),
+    with P_T in kW (eq. 12) and m in kg (m/1000 in tonnes makes beta_2 m a^2 v a rate in mL/s).
+    ``smooth_eps`` (same number for kW and m/s^2) replaces both one-sided terms by smooth
+    maxima; see :func:`tractive_power_kw`.
+    """
+    v, a = speed_mps, accel_mps2
+    p_t = tractive_power_kw(v, a, params, smooth_eps)
+    if smooth_eps is None:
+        a_pos = _fmax(a, 0.0)
+    else:
+        a_pos = _smooth_pos(a, smooth_eps)
+    inertial = params.fuel_beta2_ml_per_kj_mps2 * (params.mass_kg / 1000.0) * a_pos * a_pos * v
+    if not _is_symbolic(v, a):
+        inertial = np.where(np.asarray(a) > 0, inertial, 0.0) if smooth_eps is None else inertial
+    return params.fuel_idle_mlps + params.fuel_beta1_ml_per_kj * p_t + inertial
+
+
+def akcelik_fuel_ml(speed_mps: np.ndarray, accel_mps2: np.ndarray, dt_s: float,
+                    params: Params) -> float:
+    """Fuel [mL] of a sampled trajectory: the rectangle-rule integral of eq. 11 over dt_s steps."""
+    rate = akcelik_fuel_rate(np.asarray(speed_mps, float), np.asarray(accel_mps2, float), params)
+    return float(np.sum(rate) * dt_s)

@@ -1,0 +1,131 @@
+"""Model and controller parameters, with the paper's Table 1 as defaults.
+
+Every field carries its unit in its name or in the comment beside it. ``Params`` is frozen and
+validated on construction: a bad value raises :class:`ParameterError` naming the field, so nothing
+downstream has to re-check it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
+
+
+class ParameterError(ValueError):
+    """A parameter value is outside its meaningful range; the message names the field."""
+
+
+@dataclass(frozen=True)
+class Params:
+    """Parameters of the 1+n+1 mixed platoon model (paper, Table 1, unless noted otherwise)."""
+
+    # --- vehicle kinematics -------------------------------------------------------------
+    v_min_mps: float = 0.0
+    """Minimum speed v_min [m/s] (eq. 17, 21)."""
+    v_max_mps: float = 15.0
+    """Maximum speed v_max [m/s] (eq. 17) and the CZ speed limit."""
+    a_max_mps2: float = 3.0
+    """Maximum acceleration a_max [m/s^2] (eq. 18)."""
+    a_min_mps2: float = -6.0
+    """Minimum acceleration (largest braking) a_min [m/s^2] (eq. 18); must be negative."""
+    vehicle_length_m: float = 5.0
+    """Vehicle length L_veh [m] (eq. 15-16)."""
+    d_safe_m: float = 2.5
+    """Minimum bumper-to-bumper gap d_safe [m] (eq. 15-16). Not in Table 1: SUMO's default minGap."""
+
+    # --- BLOV car-following model (eq. 3-5) ----------------------------------------------
+    h_c_m: float = 20.0
+    """Safety distance h_c [m] of the OV functions; headways are front-bumper differences."""
+    p: float = 0.9
+    """Forward/backward-looking influence factor p, in (0.5, 1]; p = 1 is the plain OV model."""
+    sensitivity_per_s: float = 0.85
+    """Driver sensitivity a [1/s] of eq. 3."""
+    v_max_forward_mps: float = 15.0
+    """v_max^F [m/s] of the forward-looking OV function V_F (eq. 4)."""
+    v_max_backward_mps: float = 15.0
+    """v_max^B [m/s] of the backward-looking OV function V_B (eq. 5)."""
+
+    # --- cost weights (eq. 9) ------------------------------------------------------------
+    w_position: float = 1e5
+    """omega_1 [1/m^2]: weight of the lead CAV's terminal position error."""
+    w_speed: float = 1e4
+    """omega_2 [s^2/m^2]: weight of every vehicle's terminal speed error."""
+    w_gap: float = 1e2
+    """omega_3 [1/m^2]: weight of the squared lead-to-trailing CAV distance at t_f."""
+
+    # --- Akcelik fuel model (eq. 11-12) --------------------------------------------------
+    fuel_idle_mlps: float = 0.666
+    """alpha [mL/s]: idle fuel rate."""
+    fuel_beta1_ml_per_kj: float = 0.072
+    """beta_1 [mL/kJ]: fuel per unit of tractive energy (Table 1 prints mL/s; the model needs mL/kJ)."""
+    fuel_beta2_ml_per_kj_mps2: float = 0.0344
+    """beta_2 [mL/(kJ*m/s^2)]: extra fuel per unit of inertial energy while accelerating."""
+    drag_d1_kn: float = 0.0269
+    """d_1 [kN]: rolling-resistance term of the resistive power (times v in m/s gives kW)."""
+    drag_d2_kn_per_mps: float = 0.0171
+    """d_2 [kN/(m/s)]."""
+    drag_d3_kn_per_mps2: float = 0.000672
+    """d_3 [kN/(m/s)^2]: aerodynamic term."""
+    mass_kg: float = 1680.0
+    """Vehicle mass m [kg]; the model converts m*a*v from W to kW."""
+
+    # --- infrastructure and time ---------------------------------------------------------
+    cz_length_m: float = 300.0
+    """Control zone length [m] upstream of the stop line."""
+    oz_length_m: float = 500.0
+    """Observation zone length [m] upstream of the CZ."""
+    dt_s: float = 0.5
+    """Time step [s] of the paper's simulation and of the optimiser's control grid."""
+    x0_max_m: float = 5.0
+    """x_0^max [m] of eq. 19: the lead CAV may end at most this far before the stop line.
+    Not given numerically in the paper."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                raise ParameterError(f"Params.{f.name}: expected a number, got {value!r}")
+            if not math.isfinite(float(value)):
+                raise ParameterError(f"Params.{f.name}: must be finite, got {value!r}")
+        positive = (
+            "v_max_mps", "a_max_mps2", "vehicle_length_m", "h_c_m", "sensitivity_per_s",
+            "v_max_forward_mps", "v_max_backward_mps", "mass_kg", "cz_length_m",
+            "oz_length_m", "dt_s",
+        )
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ParameterError(f"Params.{name}: must be > 0, got {getattr(self, name)!r}")
+        non_negative = (
+            "v_min_mps", "d_safe_m", "w_position", "w_speed", "w_gap", "fuel_idle_mlps",
+            "fuel_beta1_ml_per_kj", "fuel_beta2_ml_per_kj_mps2", "drag_d1_kn",
+            "drag_d2_kn_per_mps", "drag_d3_kn_per_mps2", "x0_max_m",
+        )
+        for name in non_negative:
+            if getattr(self, name) < 0:
+                raise ParameterError(f"Params.{name}: must be >= 0, got {getattr(self, name)!r}")
+        if self.a_min_mps2 >= 0:
+            raise ParameterError(f"Params.a_min_mps2: must be < 0, got {self.a_min_mps2!r}")
+        if not (0.5 < self.p <= 1.0):
+            raise ParameterError(f"Params.p: must lie in (0.5, 1], got {self.p!r}")
+        if self.v_min_mps >= self.v_max_mps:
+            raise ParameterError(
+                f"Params.v_min_mps: must be < v_max_mps ({self.v_max_mps}), got {self.v_min_mps!r}")
+
+    # -- convenience --------------------------------------------------------------------
+    def replace(self, **changes: Any) -> "Params":
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, float]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any], source: str = "parameters") -> "Params":
+        """Build from a mapping (e.g. a config file section); unknown keys are an error."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ParameterError(f"{source}: unknown parameter key {unknown[0]!r}")
+        return cls(**dict(values))
