@@ -1,0 +1,123 @@
+"""Headless batch runs through a ``concurrent.futures.Executor``.
+
+The local executor is a ``ProcessPoolExecutor`` with a spawn context and ``max_tasks_per_child=1``:
+every run gets a fresh process (libsumo holds one simulation per process). Any other executor with the
+same interface (e.g. ``dask.distributed.Client(...).get_executor()``) can be passed instead: the task is
+the top-level function :func:`controller.runner.execute_run` on a picklable :class:`RunSpec`.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import tempfile
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Iterable, Sequence
+
+from .config import RunConfig
+from .errors import ConfigError, OutputError
+from .runner import RunResult, RunSpec, execute_run, run_name
+
+__all__ = ["build_specs", "check_output_dir", "local_executor", "run_batch", "format_summary"]
+
+log = logging.getLogger(__name__)
+
+
+def build_specs(base: RunConfig, demands: Sequence[str], out_dir: str, *, overwrite: bool = False,
+                command: Sequence[str] = (), quiet: bool = True) -> list[RunSpec]:
+    """One :class:`RunSpec` per demand file; two demands with the same run name are an error."""
+    if not demands:
+        raise ConfigError("--demand: give at least one route file")
+    specs: list[RunSpec] = []
+    names: dict[str, str] = {}
+    for demand in demands:
+        config = base.replace(demand=str(demand))
+        name = run_name(config)
+        if name in names:
+            raise ConfigError(f"--demand: {demand} and {names[name]} give the same run folder {name!r}")
+        names[name] = str(demand)
+        specs.append(RunSpec(config, str(out_dir), overwrite, tuple(command), quiet))
+    return specs
+
+
+def check_output_dir(out_dir: str | Path, names: Iterable[str], overwrite: bool) -> None:
+    """The output folder must be writable and, without ``overwrite``, hold none of these runs."""
+    out = Path(out_dir).expanduser()
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: the output path exists and is not a folder (field '--out')")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=out)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise OutputError(f"{out}: the output folder is not writable ({exc.strerror or exc}) "
+                          f"(field '--out')") from None
+    if not overwrite:
+        existing = [n for n in names if (out / n).exists()]
+        if existing:
+            more = f" and {len(existing) - 1} more" if len(existing) > 1 else ""
+            raise OutputError(f"{out / existing[0]}{more}: the output folder already holds results "
+                              f"(use --overwrite)")
+
+
+def local_executor(jobs: int) -> ProcessPoolExecutor:
+    """Fresh spawned process per run, ``jobs`` at a time."""
+    if jobs < 1:
+        raise ConfigError(f"--jobs: must be >= 1, got {jobs}")
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                               max_tasks_per_child=1)
+
+
+def run_batch(specs: Sequence[RunSpec], jobs: int = 1, executor: Executor | None = None,
+              progress: bool = True) -> list[RunResult]:
+    """Run every spec; results in the order of ``specs``. A failed run does not stop the others."""
+    own = executor is None
+    ex = local_executor(jobs) if own else executor
+    results: dict[int, RunResult] = {}
+    try:
+        futures: dict[Future, int] = {ex.submit(execute_run, spec): i for i, spec in enumerate(specs)}
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=len(specs), unit="run", desc="runs", dynamic_ncols=True)
+        for fut in as_completed(futures):
+            i = futures[fut]
+            try:
+                res = fut.result()
+            except Exception as exc:  # a worker died (crash, killed): still a row in the summary
+                res = RunResult(run_name(specs[i].config), False, None,
+                                f"worker failed: {type(exc).__name__}: {exc}".splitlines()[0], 0.0)
+            results[i] = res
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix_str(f"{res.name}: {'ok' if res.ok else 'FAILED'}")
+        if bar is not None:
+            bar.close()
+    finally:
+        if own:
+            ex.shutdown(wait=True, cancel_futures=True)
+    return [results[i] for i in range(len(specs))]
+
+
+def format_summary(results: Sequence[RunResult]) -> str:
+    """A plain-text table: run, status, wall time, vehicles, collisions, and the error of failed runs."""
+    header = ("run", "status", "wall_s", "vehicles", "completed", "collisions", "teleports", "blov_ovr")
+    rows = []
+    for r in results:
+        s = r.summary
+        rows.append((r.name, "ok" if r.ok else "FAILED", f"{r.wall_time_s:.1f}",
+                     str(s.get("vehicles", "")), str(s.get("completed", "")), str(s.get("collisions", "")),
+                     str(s.get("teleports", "")), str(s.get("blov_overrides", ""))))
+    widths = [max(len(h), *(len(row[i]) for row in rows)) if rows else len(h) for i, h in enumerate(header)]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths)),
+             "  ".join("-" * w for w in widths)]
+    lines += ["  ".join(c.ljust(w) for c, w in zip(row, widths)) for row in rows]
+    ok = sum(r.ok for r in results)
+    lines.append(f"{ok} of {len(results)} runs completed, {len(results) - ok} failed")
+    for r in results:
+        if not r.ok:
+            lines.append(f"FAILED {r.name}: {r.error}")
+    return "\n".join(lines)

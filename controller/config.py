@@ -1,0 +1,223 @@
+"""Run configuration: one frozen, validated :class:`RunConfig` per simulation run.
+
+A configuration file (JSON, or TOML for ``.toml``) holds any :class:`RunConfig` field except
+``scenario``/``demand`` (which come from the command line) plus a ``params`` table with
+:class:`cloud_coordinator.Params` fields (Table 1 defaults). Unknown keys are an error naming the file
+and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+from cloud_coordinator.params import ParameterError, Params
+
+from .errors import ConfigError
+
+__all__ = ["RunConfig", "load_config_file", "config_from_mapping", "parse_param_overrides",
+           "DEFAULT_STEP_LENGTH_S", "PAPER_STEP_LENGTH_S"]
+
+#: Default SUMO step [s]: explicit Euler on BLOV is unstable at the paper's 0.5 s (see model-notes).
+DEFAULT_STEP_LENGTH_S = 0.1
+#: The paper's Table 1 step [s], available as an option.
+PAPER_STEP_LENGTH_S = 0.5
+
+#: Keys a configuration file may not set (they come from the command line).
+_CLI_ONLY = ("scenario", "demand")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that defines one simulation run. Units are in the field names."""
+
+    scenario: str
+    """Bundled scenario name (``intersection``) or a path to a ``.sumocfg``."""
+    demand: str
+    """Route file (``.rou.xml``) of this run; replaces the scenario's own route files."""
+    method: str = "none"
+    """Controller method, by registry name (see :mod:`controller.methods`)."""
+    method_options: Mapping[str, Any] = field(default_factory=dict)
+    """Options passed to the method's constructor."""
+    seed: int = 1
+    """SUMO's ``--seed`` and the seed of the CAV marking (``mpr``)."""
+    end_s: float | None = None
+    """Simulation end time [s]; None runs until the demand is served."""
+    step_length_s: float = DEFAULT_STEP_LENGTH_S
+    """SUMO step length [s]; 0.1 by default, the paper's 0.5 is an option."""
+    mpr: float | None = None
+    """CAV market penetration rate in [0, 1]; None keeps the kinds given in the demand."""
+    tls_id: str | None = None
+    """Controlled traffic light; None = the zones file's TLS or the single TLS of the net."""
+    fcd: bool = False
+    """Write SUMO's fcd-output (large)."""
+    blov: bool = True
+    """Drive HDVs on the approaches (OZ and CZ) with BLOV (eq. 3-5); False leaves them to SUMO."""
+    neighbour_range_m: float = 150.0
+    """Leader/follower look-up range [m]; beyond it a neighbour counts as absent (free-road limit)."""
+    override_tol_mps: float = 1e-3
+    """A commanded speed counts as overridden when the speed reached differs by more than this [m/s]."""
+    idle_speed_mps: float = 0.1
+    """Idling threshold [m/s]: time below it before the stop line counts as idling."""
+    cz_lane_change_mode: int | None = None
+    """laneChangeMode for vehicles inside a CZ (0 = none, the paper's assumption 3); None = SUMO's."""
+    cz_length_m: float = 300.0
+    """CZ length [m] when zones are derived for a user network."""
+    oz_length_m: float = 500.0
+    """OZ length [m] when zones are derived for a user network."""
+    use_traci: bool = False
+    """Run over socket TraCI instead of libsumo (implied by ``gui``)."""
+    gui: bool = False
+    """Run sumo-gui over socket TraCI."""
+    sumo_args: tuple[str, ...] = ()
+    """Extra SUMO command-line arguments, appended as given."""
+    params: Params = field(default_factory=Params)
+    """Model parameters (Table 1 by default): BLOV a, p, h_c, v_max^F, v_max^B and the fuel model."""
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> ConfigError:
+            return ConfigError(f"RunConfig.{name}: {why}, got {getattr(self, name)!r}")
+
+        for name in ("scenario", "demand", "method"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                raise bad(name, "expected a non-empty string")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise bad("seed", "expected an integer >= 0")
+        for name in ("step_length_s", "neighbour_range_m", "override_tol_mps", "idle_speed_mps",
+                     "cz_length_m", "oz_length_m"):
+            value = getattr(self, name)
+            if not _is_number(value) or not math.isfinite(value) or value <= 0:
+                raise bad(name, "expected a finite number > 0")
+        if self.end_s is not None and (not _is_number(self.end_s) or not math.isfinite(self.end_s)
+                                       or self.end_s <= 0):
+            raise bad("end_s", "expected a finite number > 0 or null")
+        if self.mpr is not None and (not _is_number(self.mpr) or not 0.0 <= self.mpr <= 1.0):
+            raise bad("mpr", "expected a number in [0, 1] or null")
+        for name in ("fcd", "blov", "use_traci", "gui"):
+            if not isinstance(getattr(self, name), bool):
+                raise bad(name, "expected true or false")
+        if self.cz_lane_change_mode is not None and (
+                not isinstance(self.cz_lane_change_mode, int) or isinstance(self.cz_lane_change_mode, bool)
+                or not 0 <= self.cz_lane_change_mode < 4096):
+            raise bad("cz_lane_change_mode", "expected an integer in [0, 4095] or null")
+        if self.tls_id is not None and (not isinstance(self.tls_id, str) or not self.tls_id):
+            raise bad("tls_id", "expected a non-empty string or null")
+        if not isinstance(self.params, Params):
+            raise bad("params", "expected a Params instance")
+        if not isinstance(self.method_options, Mapping):
+            raise bad("method_options", "expected a mapping")
+        object.__setattr__(self, "sumo_args", tuple(str(a) for a in self.sumo_args))
+        object.__setattr__(self, "method_options", dict(self.method_options))
+        from .methods import get_method  # late import: methods import config-free modules only
+        get_method(self.method)
+
+    def replace(self, **changes: Any) -> "RunConfig":
+        """A validated copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-able dictionary (the ``config`` entry of metrics.json)."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, Params):
+                value = value.to_dict()
+            elif isinstance(value, tuple):
+                value = list(value)
+            elif isinstance(value, Mapping):
+                value = dict(value)
+            out[f.name] = value
+        return out
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+_INT_FIELDS = {"seed"}
+_FLOAT_FIELDS = {"end_s", "step_length_s", "mpr", "neighbour_range_m", "override_tol_mps",
+                 "idle_speed_mps", "cz_length_m", "oz_length_m"}
+
+
+def config_from_mapping(values: Mapping[str, Any], source: str, **fixed: Any) -> RunConfig:
+    """Build a :class:`RunConfig` from a mapping (a parsed config file) plus ``fixed`` fields.
+
+    ``source`` names the file in error messages. Unknown keys, keys reserved for the command line and
+    bad values raise :class:`ConfigError`.
+    """
+    known = {f.name for f in fields(RunConfig)}
+    kwargs: dict[str, Any] = {}
+    for key, value in values.items():
+        if key not in known:
+            raise ConfigError(f"{source}: unknown key {key!r}")
+        if key in _CLI_ONLY:
+            raise ConfigError(f"{source}: key {key!r} is given on the command line, not in a config file")
+        if key == "params":
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"{source}: key 'params' must be a table of parameters")
+            try:
+                value = Params.from_mapping(value, source=f"{source}: params")
+            except ParameterError as exc:
+                raise ConfigError(_with_source(str(exc), source)) from None
+            except TypeError as exc:
+                raise ConfigError(f"{source}: params: {exc}") from None
+        elif key == "sumo_args":
+            if not isinstance(value, (list, tuple)):
+                raise ConfigError(f"{source}: key 'sumo_args' must be a list of strings")
+            value = tuple(value)
+        kwargs[key] = value
+    kwargs.update(fixed)
+    try:
+        return RunConfig(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(_with_source(str(exc), source)) from None
+
+
+def _with_source(message: str, source: str) -> str:
+    return message if message.startswith(source) else f"{source}: {message}"
+
+
+def load_config_file(path: str | Path) -> dict[str, Any]:
+    """Parse a JSON (or ``.toml``) configuration file into a mapping; errors name the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config file ({exc.strerror or exc})") from None
+    try:
+        if path.suffix.lower() == ".toml":
+            import tomllib
+            data = tomllib.loads(text)
+        else:
+            data = json.loads(text)
+    except Exception as exc:  # json.JSONDecodeError, tomllib.TOMLDecodeError
+        raise ConfigError(f"{path}: malformed config file: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: the config file must hold a table/object at the top level")
+    return data
+
+
+def parse_param_overrides(items: list[str] | tuple[str, ...], base: Params,
+                          source: str = "--param") -> Params:
+    """Apply ``KEY=VALUE`` strings (command line ``--param``) to ``base``; errors name the key."""
+    changes: dict[str, float] = {}
+    known = {f.name for f in fields(Params)}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep:
+            raise ConfigError(f"{source}: expected KEY=VALUE, got {item!r}")
+        if key not in known:
+            raise ConfigError(f"{source}: unknown parameter key {key!r}")
+        try:
+            changes[key] = float(raw)
+        except ValueError:
+            raise ConfigError(f"{source}: parameter {key!r} expects a number, got {raw!r}") from None
+    try:
+        return base.replace(**changes)
+    except ParameterError as exc:
+        raise ConfigError(f"{source}: {exc}") from None

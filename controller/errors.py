@@ -1,0 +1,27 @@
+"""Exceptions of the controller package.
+
+Every message is one line naming the file (or option) and the field at fault, so the batch summary can
+show it as is.
+"""
+
+from __future__ import annotations
+
+
+class ControllerError(Exception):
+    """Base class of all errors raised on purpose by :mod:`controller`."""
+
+
+class ConfigError(ControllerError):
+    """A bad option or configuration file (unknown key, value out of range, unknown method)."""
+
+
+class InputError(ControllerError):
+    """A bad input file: missing, malformed XML, no vehicles, duplicate ids, unknown edges, no TLS."""
+
+
+class OutputError(ControllerError):
+    """The output folder cannot be written or already holds results (without ``overwrite``)."""
+
+
+class SimulationError(ControllerError):
+    """SUMO failed while loading or running the simulation."""

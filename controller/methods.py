@@ -1,0 +1,122 @@
+"""Controller methods, chosen by name from a registry; a new method is one class.
+
+A method sees the simulation only through the per-step :class:`~controller.snapshot.Snapshot` and acts
+only through the :class:`~controller.actuator.Actuator` (setSpeed with SUMO's checks on, lane-change
+mode). Two hooks:
+
+- :meth:`Method.on_step` runs every simulation step (cheap: follow the current plan);
+- :meth:`Method.on_control` runs every ``control_period_s`` (planning, e.g. when a lead CAV crosses
+  OZ -> CZ), decoupled from the simulation step; None = every step.
+
+The :class:`MethodContext` gives what a snapshot does not hold: parameters, zones, the step length and
+signal timing of a vehicle's link (:func:`controller.signal.vehicle_link_timing`, a few TraCI calls:
+use it on events, not every step).
+
+Register with::
+
+    @register_method
+    class MyMethod(Method):
+        name = "my-method"
+        def on_step(self, snapshot, actuator): ...
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Callable, ClassVar, Mapping
+
+from cloud_coordinator.params import Params
+
+from .errors import ConfigError
+
+if TYPE_CHECKING:
+    from .actuator import Actuator
+    from .signal import LinkTiming
+    from .snapshot import Snapshot, ZoneLayout
+
+__all__ = ["Method", "MethodContext", "NoneMethod", "register_method", "get_method", "available_methods",
+           "create_method"]
+
+log = logging.getLogger(__name__)
+
+_REGISTRY: dict[str, type["Method"]] = {}
+
+
+@dataclass(frozen=True)
+class MethodContext:
+    """Static facts and on-demand queries for a method."""
+
+    params: Params
+    layout: "ZoneLayout"
+    step_length_s: float
+    signal_timing: Callable[[str], "LinkTiming | None"]
+    """vehicle id -> timing of its link at the controlled traffic light (None if none ahead)."""
+
+
+class Method:
+    """Base class of a controller method. Subclasses set ``name`` and override the hooks."""
+
+    name: ClassVar[str] = ""
+    control_period_s: float | None = None
+    """Period of :meth:`on_control` [s]; None = every simulation step."""
+
+    def __init__(self, params: Params, options: Mapping[str, Any] | None = None) -> None:
+        self.params = params
+        self.options = dict(options or {})
+        self.context: MethodContext | None = None
+        unknown = sorted(set(self.options) - set(self.known_options()))
+        if unknown:
+            raise ConfigError(f"method {self.name!r}: unknown option {unknown[0]!r}")
+
+    @classmethod
+    def known_options(cls) -> tuple[str, ...]:
+        """Option names the method accepts (``method_options`` of the run configuration)."""
+        return ()
+
+    def on_start(self, context: MethodContext) -> None:
+        """Called once before the first step."""
+        self.context = context
+
+    def on_step(self, snapshot: "Snapshot", actuator: "Actuator") -> None:
+        """Called every simulation step, after the BLOV step."""
+
+    def on_control(self, snapshot: "Snapshot", actuator: "Actuator") -> None:
+        """Called every ``control_period_s`` (or every step), after :meth:`on_step`."""
+
+    def on_finish(self) -> dict[str, Any]:
+        """Called once at the end; returns method-specific metrics (into metrics.json)."""
+        return {}
+
+
+def register_method(cls: type[Method]) -> type[Method]:
+    """Class decorator adding a method to the registry under ``cls.name``."""
+    if not cls.name:
+        raise ValueError(f"{cls.__name__}: a method needs a non-empty 'name'")
+    if cls.name in _REGISTRY and _REGISTRY[cls.name] is not cls:
+        raise ValueError(f"method name {cls.name!r} is already registered by {_REGISTRY[cls.name].__name__}")
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def get_method(name: str) -> type[Method]:
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise ConfigError(f"--method: unknown method {name!r} (known: {', '.join(available_methods())})"
+                          ) from None
+
+
+def available_methods() -> tuple[str, ...]:
+    return tuple(sorted(_REGISTRY))
+
+
+def create_method(name: str, params: Params, options: Mapping[str, Any] | None = None) -> Method:
+    return get_method(name)(params, options)
+
+
+@register_method
+class NoneMethod(Method):
+    """No control: CAVs drive with SUMO's car-following model (HDVs with BLOV on the approaches)."""
+
+    name = "none"

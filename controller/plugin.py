@@ -1,0 +1,150 @@
+"""The per-step controller plug-in: a ``traci.StepListener`` for one's own libsumo or TraCI loop.
+
+Each step (after ``simulationStep``) it reads SUMO once into a :class:`~controller.snapshot.Snapshot`,
+resolves last step's speed commands (override counting), records CZ metrics, applies the BLOV step to
+the HDVs on the approaches and calls the method's hooks::
+
+    import libsumo as traci                      # or: import traci
+    from controller import ControllerListener
+    traci.start(["sumo", "-c", "my.sumocfg", "--step-length", "0.1"])
+    listener = ControllerListener(traci, "my.zones.json", method="none")
+    traci.addStepListener(listener)
+    while traci.simulation.getMinExpectedNumber() > 0:
+        traci.simulationStep()
+    print(listener.summary())
+    traci.close()
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+import traci
+
+from cloud_coordinator.params import Params
+
+from .actuator import Actuator
+from .blov import BLOV_SOURCE, BlovDriver
+from .methods import Method, MethodContext, create_method
+from .recorder import Recorder
+from .signal import vehicle_link_timing
+from .snapshot import Snapshot, SnapshotReader, ZoneLayout
+
+__all__ = ["ControllerListener", "SUMO_DEFAULT_LANE_CHANGE_MODE"]
+
+#: SUMO's default laneChangeMode
+SUMO_DEFAULT_LANE_CHANGE_MODE = 1621
+
+log = logging.getLogger(__name__)
+
+
+class ControllerListener(traci.StepListener):
+    """BLOV for HDVs on the approaches + a registry method for CAVs, as a step listener.
+
+    Parameters
+    ----------
+    sim: the ``libsumo`` or ``traci`` module (or a traci connection) running the simulation.
+    zones: a :class:`ZoneLayout`, a ``sumo_scenarios.zones.ZoneSet`` or the path of a ``.zones.json``.
+    method: a registry name (``"none"``) or a :class:`Method` instance.
+    params: model parameters (Table 1 defaults).
+    blov: drive the HDVs in the OZ/CZ with BLOV (eq. 3-5).
+    record: keep per-vehicle CZ records and green counts (:attr:`recorder`).
+    trace: keep every resolved speed command (:attr:`actuator.trace`), for tests and analysis.
+    cz_lane_change_mode: if set, SUMO laneChangeMode applied to every vehicle entering a CZ (e.g. 0 =
+        no lane changes, the paper's assumption 3); SUMO's default 1621 is restored when it leaves.
+    """
+
+    def __init__(self, sim: Any, zones: ZoneLayout | Any | str | Path, method: str | Method = "none",
+                 params: Params | None = None, *, method_options: Mapping[str, Any] | None = None,
+                 blov: bool = True, record: bool = True, neighbour_range_m: float = 150.0,
+                 override_tol_mps: float = 1e-3, idle_speed_mps: float = 0.1, trace: bool = False,
+                 cz_lane_change_mode: int | None = None) -> None:
+        super().__init__()
+        self.sim = sim
+        if isinstance(zones, (str, Path)):
+            layout = ZoneLayout.from_json(zones)
+        elif isinstance(zones, ZoneLayout):
+            layout = zones
+        else:
+            layout = ZoneLayout.from_zoneset(zones)
+        self.layout = layout
+        self.params = params or Params()
+        self.method = method if isinstance(method, Method) else create_method(method, self.params,
+                                                                              method_options)
+        self.reader = SnapshotReader(sim, layout, neighbour_range_m)
+        self.actuator = Actuator(sim, override_tol_mps, trace=trace)
+        self.blov = BlovDriver(self.params) if blov else None
+        self.recorder: Recorder | None = None
+        self._record = record
+        self._idle_speed = idle_speed_mps
+        self._next_control_s = -math.inf
+        self._cz_lc_mode = cz_lane_change_mode
+        self._cz_locked: set[str] = set()
+        self._started = False
+        self.snapshot: Snapshot | None = None
+        self.steps = 0
+
+    def _start(self) -> None:
+        self.reader.start()
+        lane_links: dict[str, list[int]] = {z.lane: [] for z in self.layout.zones}
+        for index, links in enumerate(self.sim.trafficlight.getControlledLinks(self.layout.tls_id)):
+            for from_lane, _to, _via in links:
+                if from_lane in lane_links and index not in lane_links[from_lane]:
+                    lane_links[from_lane].append(index)
+        if self._record:
+            self.recorder = Recorder(self.params, {k: tuple(v) for k, v in lane_links.items()},
+                                     self._idle_speed)
+        tls = self.layout.tls_id
+        context = MethodContext(self.params, self.layout, self.reader.step_length_s,
+                                lambda vid: vehicle_link_timing(self.sim, vid, tls))
+        self.method.on_start(context)
+        self._started = True
+
+    def step(self, t: float = 0) -> bool:
+        """One controller step; called by SUMO's step manager after every ``simulationStep``."""
+        if not self._started:
+            self._start()
+        snap = self.reader.read()
+        self.snapshot = snap
+        self.steps += 1
+        self.actuator.bind(snap)
+        if self.recorder is not None:
+            self.recorder.update(snap)
+        if self._cz_lc_mode is not None:
+            self._lock_lanes(snap)
+        if self.blov is not None:
+            self.blov.step(snap, self.actuator)
+        method = self.method
+        method.on_step(snap, self.actuator)
+        if snap.time_s + 1e-9 >= self._next_control_s:
+            method.on_control(snap, self.actuator)
+            period = method.control_period_s
+            self._next_control_s = snap.time_s + period if period else -math.inf
+        return True
+
+    def _lock_lanes(self, snap: Snapshot) -> None:
+        in_cz = {vid for (zone, _lane), ids in snap.zone_members.items() if zone == "CZ" for vid in ids}
+        for vid in in_cz - self._cz_locked:
+            self.actuator.set_lane_change_mode(vid, self._cz_lc_mode)
+        for vid in self._cz_locked - in_cz:
+            if vid in snap.vehicles:
+                self.actuator.set_lane_change_mode(vid, SUMO_DEFAULT_LANE_CHANGE_MODE)
+        self._cz_locked = in_cz
+
+    def finish(self) -> dict[str, Any]:
+        """End of run: flush the recorder's buffers; return the method's metrics (``Method.on_finish``)."""
+        if self.recorder is not None:
+            self.recorder.flush()
+        return self.method.on_finish()
+
+    def summary(self) -> dict[str, Any]:
+        """Steps, speed commands and overrides per source (``blov``, method names)."""
+        s = self.actuator.summary()
+        blov_cmd = s["commands"].get(BLOV_SOURCE, 0)
+        blov_ovr = s["overrides"].get(BLOV_SOURCE, 0)
+        return {"steps": self.steps, "method": self.method.name, **s,
+                "blov_commands": blov_cmd, "blov_overrides": blov_ovr,
+                "blov_override_share": blov_ovr / blov_cmd if blov_cmd else 0.0}

@@ -1,0 +1,109 @@
+"""Signal timing of one link of a traffic light: when its next green starts and when it ends.
+
+SUMO has no "time to green" getter: :func:`link_timing` walks the running program's phases from the
+current one (``trafficlight.getAllProgramLogics``, ``getProgram``, ``getPhase``, ``getNextSwitch``) for
+the link index that ``vehicle.getNextTLS`` reports. The walk itself is the pure function
+:func:`walk_link_timing`, unit-testable without SUMO.
+
+Green is ``G`` or ``g`` (yellow ``y``/``Y`` counts as not green): ``red_start_s`` is the first time the
+link leaves green, so a plan that reaches the stop line before it never enters on yellow.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+__all__ = ["LinkTiming", "walk_link_timing", "link_timing", "vehicle_link_timing", "GREEN_STATES"]
+
+GREEN_STATES = frozenset("Gg")
+
+
+@dataclass(frozen=True)
+class LinkTiming:
+    """Timing of one signal link, absolute simulation times [s]."""
+
+    tls_id: str
+    link_index: int
+    now_s: float
+    green_now: bool
+    """The link shows green at ``now_s``."""
+    green_start_s: float
+    """Start of the current green (``now_s`` if green now) or of the next green; inf if never green."""
+    red_start_s: float
+    """End of that green (first non-green time after ``green_start_s``); inf if always green."""
+
+    @property
+    def time_to_green_s(self) -> float:
+        return max(0.0, self.green_start_s - self.now_s)
+
+    @property
+    def time_to_red_s(self) -> float:
+        return self.red_start_s - self.now_s
+
+
+def walk_link_timing(phases: Sequence[tuple[float, str]], current_phase: int, next_switch_s: float,
+                     now_s: float, link_index: int, max_cycles: int = 3) -> tuple[bool, float, float]:
+    """Walk a cyclic phase list from the current phase; return ``(green_now, green_start, red_start)``.
+
+    ``phases`` are ``(duration_s, state)`` pairs; the current phase ends at ``next_switch_s`` (absolute,
+    as ``trafficlight.getNextSwitch`` returns it), the following phases last their durations. Times are
+    absolute [s]; a link that never turns green (or never leaves it) within ``max_cycles`` gives inf.
+    """
+    if not phases:
+        raise ValueError("walk_link_timing: empty phase list")
+    n = len(phases)
+    if not 0 <= current_phase < n:
+        raise ValueError(f"walk_link_timing: current_phase {current_phase} outside 0..{n - 1}")
+    for _, state in phases:
+        if not 0 <= link_index < len(state):
+            raise ValueError(f"walk_link_timing: link_index {link_index} outside the state {state!r}")
+
+    def green(k: int) -> bool:
+        return phases[k % n][1][link_index] in GREEN_STATES
+
+    green_now = green(current_phase)
+    t = next_switch_s          # end of the phase being looked at
+    k = current_phase
+    green_start = now_s if green_now else math.inf
+    red_start = math.inf
+    for _ in range(max_cycles * n):
+        k += 1
+        is_green = green(k)
+        if math.isinf(green_start):
+            if is_green:
+                green_start = t
+        elif not is_green:
+            red_start = t
+            break
+        t += float(phases[k % n][0])
+    return green_now, float(green_start), float(red_start)
+
+
+def link_timing(sim: Any, tls_id: str, link_index: int) -> LinkTiming:
+    """Timing of ``link_index`` of traffic light ``tls_id`` in the running simulation ``sim``.
+
+    ``sim`` is the ``libsumo`` or ``traci`` module (or a traci connection). Call it on events (a
+    platoon forms), not every step: it costs a handful of TraCI calls.
+    """
+    tl = sim.trafficlight
+    program = tl.getProgram(tls_id)
+    logics = tl.getAllProgramLogics(tls_id)
+    logic = next((lg for lg in logics if lg.programID == program), logics[0])
+    phases = [(float(p.duration), p.state) for p in logic.phases]
+    now = float(sim.simulation.getTime())
+    green_now, green_start, red_start = walk_link_timing(
+        phases, int(tl.getPhase(tls_id)), float(tl.getNextSwitch(tls_id)), now, link_index)
+    return LinkTiming(tls_id, link_index, now, green_now, green_start, red_start)
+
+
+def vehicle_link_timing(sim: Any, vehicle_id: str, tls_id: str | None = None) -> LinkTiming | None:
+    """Timing of the link the vehicle will use at its next traffic light (``tls_id`` if given).
+
+    None when the vehicle has no (such) traffic light ahead.
+    """
+    for tls, index, _dist, _state in sim.vehicle.getNextTLS(vehicle_id):
+        if tls_id is None or tls == tls_id:
+            return link_timing(sim, tls, int(index))
+    return None

@@ -1,0 +1,375 @@
+"""One read of SUMO per step into a plain, immutable :class:`Snapshot`.
+
+:class:`SnapshotReader` sets up TraCI subscriptions once (each vehicle on departure, the zone detectors,
+the controlled traffic light) and turns their results into :class:`VehicleState` tuples. Methods, the
+BLOV driver and the recorder read the snapshot, never the simulator, so a step costs one batch of
+subscription reads.
+
+Headways are BLOV headways: front-bumper position differences (vehicle length included), rebuilt from
+SUMO's leader/follower gaps with :func:`controller.blov.headway_from_leader_gap` and
+:func:`controller.blov.headway_from_follower_gap`; ``inf`` when there is no neighbour within
+``neighbour_range_m``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import types
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Mapping, NamedTuple
+
+import traci.constants as tc
+
+from .errors import InputError
+
+__all__ = ["CAV", "HDV", "OZ", "CZ", "MZ", "KIND_PARAM", "VehicleState", "Snapshot", "ZoneSpec",
+           "ZoneLayout", "SnapshotReader", "kind_of_type"]
+
+log = logging.getLogger(__name__)
+
+CAV = "CAV"
+HDV = "HDV"
+#: vType parameter naming a vehicle's kind (docs/CONTRACTS.md)
+KIND_PARAM = "mixedPlatoon.kind"
+OZ = "OZ"
+CZ = "CZ"
+MZ = "MZ"
+
+_VEHICLE_VARS = (tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_LANE_ID, tc.VAR_LANEPOSITION,
+                 tc.VAR_LEADER, tc.VAR_FOLLOWER)
+_SIM_VARS = (tc.VAR_DEPARTED_VEHICLES_IDS, tc.VAR_ARRIVED_VEHICLES_IDS, tc.VAR_TIME)
+
+
+class VehicleState(NamedTuple):
+    """State of one vehicle after a simulation step (SI units)."""
+
+    id: str
+    kind: str
+    """``CAV`` or ``HDV``."""
+    lane: str
+    lane_pos_m: float
+    """Front-bumper position on ``lane`` [m]."""
+    dist_to_stop_m: float
+    """Distance from the front bumper to the controlled junction's stop line [m]: > 0 before it on a
+    zone lane, <= 0 inside the junction (minus the distance driven on the internal lane), NaN elsewhere."""
+    speed_mps: float
+    accel_mps2: float
+    """SUMO's acceleration of the last step [m/s^2]."""
+    zone: str
+    """``OZ``, ``CZ``, ``MZ`` (inside the controlled junction) or ``""`` (the vehicle left the observed
+    area in this step: its last appearance in a snapshot)."""
+    approach: str
+    """Incoming lane id of the controlled junction whose OZ/CZ holds the vehicle, else ``""``."""
+    leader_id: str
+    headway_front_m: float
+    """Front-bumper difference to the leader [m]; inf if none in range."""
+    follower_id: str
+    headway_back_m: float
+    """Front-bumper difference to the follower [m]; inf if none in range."""
+    length_m: float
+    min_gap_m: float
+    type_id: str
+
+
+@dataclass(frozen=True, slots=True)
+class Snapshot:
+    """Everything a controller may read about one step."""
+
+    time_s: float
+    step_length_s: float
+    vehicles: Mapping[str, VehicleState]
+    departed: tuple[str, ...]
+    arrived: tuple[str, ...]
+    tls_id: str
+    tls_state: str
+    """Red-yellow-green state string of the controlled traffic light."""
+    zone_members: Mapping[tuple[str, str], tuple[str, ...]]
+    """(zone, approach lane) -> vehicle ids in that detector, as SUMO lists them."""
+
+    def in_zone(self, zone: str) -> list[VehicleState]:
+        """Vehicles whose zone is ``zone`` (``OZ``, ``CZ``, ``MZ``)."""
+        return [v for v in self.vehicles.values() if v.zone == zone]
+
+    def approach_vehicles(self, approach: str, zones: tuple[str, ...] = ("CZ", "OZ")) -> list[VehicleState]:
+        """Vehicles of one approach lane in these zones, nearest to the stop line first.
+
+        The order of a platoon: element 0 is the candidate lead vehicle, the followers come next.
+        """
+        found = [v for v in self.vehicles.values() if v.approach == approach and v.zone in zones]
+        found.sort(key=lambda v: v.dist_to_stop_m)
+        return found
+
+
+def kind_of_type(type_id: str, kind_param: str) -> str:
+    """Kind by the contract: the vType's ``mixedPlatoon.kind``, else the vType id, else HDV."""
+    for candidate in (kind_param, type_id):
+        if candidate and candidate.strip().upper() in (CAV, HDV):
+            return candidate.strip().upper()
+    return HDV
+
+
+@dataclass(frozen=True)
+class ZoneSpec:
+    """OZ/CZ of one incoming lane of the controlled junction (docs/CONTRACTS.md)."""
+
+    lane: str
+    approach_edge: str
+    oz_detector: str | None
+    cz_detector: str
+    oz_lanes: tuple[str, ...]
+    cz_lanes: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class ZoneLayout:
+    """The zones of one traffic light."""
+
+    tls_id: str
+    zones: tuple[ZoneSpec, ...]
+    cz_length_m: float = 300.0
+    oz_length_m: float = 500.0
+    source: str = ""
+
+    @classmethod
+    def from_zoneset(cls, zoneset: Any, source: str = "") -> "ZoneLayout":
+        """From a ``sumo_scenarios.zones.ZoneSet`` (or anything with the same attributes)."""
+        zones = tuple(ZoneSpec(z.lane, z.approach_edge, z.oz_detector, z.cz_detector,
+                               tuple(z.oz_lanes), tuple(z.cz_lanes)) for z in zoneset.zones)
+        return cls(zoneset.tls_id, zones, float(zoneset.cz_length_m), float(zoneset.oz_length_m), source)
+
+    @classmethod
+    def from_json(cls, path: str | Path) -> "ZoneLayout":
+        """Read a ``X.zones.json`` file (format of docs/CONTRACTS.md)."""
+        import json
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read zones file ({exc.strerror or exc})") from None
+        except ValueError as exc:
+            raise InputError(f"{path}: malformed zones file: {exc}") from None
+        try:
+            zones = tuple(
+                ZoneSpec(z["lane"], z.get("approach_edge", ""), z.get("oz_detector"), z["cz_detector"],
+                         tuple(z.get("oz_lanes") or ()), tuple(z.get("cz_lanes") or (z["lane"],)))
+                for z in data["zones"])
+            return cls(str(data["tls_id"]), zones, float(data.get("cz_length_m", 300.0)),
+                       float(data.get("oz_length_m", 500.0)), str(path))
+        except (KeyError, TypeError) as exc:
+            raise InputError(f"{path}: zones file lacks field {exc}") from None
+
+    def detectors(self) -> Iterable[tuple[str, str, str]]:
+        """(detector id, zone, approach lane) for every detector."""
+        for z in self.zones:
+            if z.oz_detector:
+                yield z.oz_detector, OZ, z.lane
+            yield z.cz_detector, CZ, z.lane
+
+
+def _is_libsumo(sim: Any) -> bool:
+    return isinstance(sim, types.ModuleType) and sim.__name__.split(".")[0] == "libsumo"
+
+
+class _TypeInfo(NamedTuple):
+    kind: str
+    length_m: float
+    min_gap_m: float
+
+
+class SnapshotReader:
+    """Subscribes to what the controller needs and reads it once per step.
+
+    ``sim`` is the ``libsumo`` module, the ``traci`` module or a traci connection.
+    """
+
+    def __init__(self, sim: Any, layout: ZoneLayout, neighbour_range_m: float = 150.0) -> None:
+        self.sim = sim
+        self.layout = layout
+        self.range_m = float(neighbour_range_m)
+        if _is_libsumo(sim):
+            self._sub_params: dict[int, Any] = {tc.VAR_LEADER: self.range_m, tc.VAR_FOLLOWER: self.range_m}
+        else:
+            self._sub_params = {tc.VAR_LEADER: ("d", self.range_m), tc.VAR_FOLLOWER: ("d", self.range_m)}
+        self._types: dict[str, _TypeInfo] = {}
+        self._veh_type: dict[str, _TypeInfo] = {}
+        self._veh_type_id: dict[str, str] = {}
+        self._detectors = tuple(layout.detectors())
+        self._lane_end_dist: dict[str, float] = {}
+        self._lane_length: dict[str, float] = {}
+        self._mz_prefixes: tuple[str, ...] = ()
+        self._subscribed: set[str] = set()
+        self._started = False
+        self.step_length_s = 0.0
+
+    # -- set-up ---------------------------------------------------------------------------
+    def start(self) -> None:
+        """Create the subscriptions; call once, before the first :meth:`read`."""
+        sim = self.sim
+        self.step_length_s = float(sim.simulation.getDeltaT())
+        tls_ids = set(sim.trafficlight.getIDList())
+        if self.layout.tls_id not in tls_ids:
+            raise InputError(f"{self.layout.source or 'zones'}: traffic light {self.layout.tls_id!r} "
+                             f"(field 'tls_id') is not in the network")
+        known_dets = set(sim.lanearea.getIDList())
+        for det, _zone, _lane in self._detectors:
+            if det not in known_dets:
+                raise InputError(f"{self.layout.source or 'zones'}: detector {det!r} is not loaded "
+                                 f"(is the zones additional file in the scenario?)")
+            sim.lanearea.subscribe(det, (tc.LAST_STEP_VEHICLE_ID_LIST,))
+        sim.simulation.subscribe(_SIM_VARS)
+        sim.trafficlight.subscribe(self.layout.tls_id, (tc.TL_RED_YELLOW_GREEN_STATE,))
+        # distance from each zone lane's end to the stop line
+        for z in self.layout.zones:
+            chain: list[str] = []
+            for lane in (*z.oz_lanes, *z.cz_lanes, z.lane):
+                if not chain or chain[-1] != lane:
+                    chain.append(lane)
+            rest = 0.0
+            for lane in reversed(chain):
+                length = self._lane_length.setdefault(lane, float(sim.lane.getLength(lane)))
+                self._lane_end_dist.setdefault(lane, rest)
+                rest += length
+        prefixes = set()
+        for links in sim.trafficlight.getControlledLinks(self.layout.tls_id):
+            for _from, _to, via in links:
+                if via.startswith(":"):
+                    prefixes.add(via[: via.rfind("_", 0, via.rfind("_")) + 1])
+        self._mz_prefixes = tuple(sorted(prefixes))
+        self._started = True
+
+    def _type_info(self, type_id: str) -> _TypeInfo:
+        info = self._types.get(type_id)
+        if info is None:
+            vt = self.sim.vehicletype
+            info = _TypeInfo(kind_of_type(type_id, vt.getParameter(type_id, KIND_PARAM)),
+                             float(vt.getLength(type_id)), float(vt.getMinGap(type_id)))
+            self._types[type_id] = info
+        return info
+
+    def _vehicle_info(self, vid: str) -> _TypeInfo:
+        """Kind, length and minGap of a vehicle (one getTypeID the first time it is seen)."""
+        info = self._veh_type.get(vid)
+        if info is None:
+            type_id = self.sim.vehicle.getTypeID(vid)
+            info = self._veh_type[vid] = self._type_info(type_id)
+            self._veh_type_id[vid] = type_id
+        return info
+
+    def _subscribe_vehicle(self, vid: str) -> None:
+        self._vehicle_info(vid)
+        self.sim.vehicle.subscribe(vid, _VEHICLE_VARS, parameters=self._sub_params)
+        self._subscribed.add(vid)
+
+    def kind(self, vid: str) -> str:
+        info = self._veh_type.get(vid)
+        return info.kind if info else HDV
+
+    @property
+    def type_kinds(self) -> dict[str, str]:
+        """vType id -> kind of every vType seen so far."""
+        return {tid: info.kind for tid, info in self._types.items()}
+
+    # -- per step -------------------------------------------------------------------------
+    def read(self) -> Snapshot:
+        """Read the subscriptions of the step just made.
+
+        The snapshot holds the observed vehicles: those in an OZ or CZ detector of the controlled
+        junction and those inside the junction (MZ) after leaving a CZ. A vehicle is subscribed when a
+        zone detector first lists it and unsubscribed once it has left the zones and the junction, so
+        the cost of a step grows with the traffic near the junction, not with the network.
+        """
+        if not self._started:
+            self.start()
+        sim = self.sim
+        sres = sim.simulation.getSubscriptionResults()
+        departed = tuple(sres.get(tc.VAR_DEPARTED_VEHICLES_IDS, ()))
+        arrived = tuple(sres.get(tc.VAR_ARRIVED_VEHICLES_IDS, ()))
+        time_s = float(sres.get(tc.VAR_TIME, sim.simulation.getTime()))
+        subscribed = self._subscribed
+        infos = self._veh_type
+        for vid in arrived:
+            subscribed.discard(vid)
+            infos.pop(vid, None)
+            self._veh_type_id.pop(vid, None)
+        dres = sim.lanearea.getAllSubscriptionResults()
+        tres = sim.trafficlight.getSubscriptionResults(self.layout.tls_id)
+        tls_state = tres.get(tc.TL_RED_YELLOW_GREEN_STATE, "") if tres else ""
+
+        zone_of: dict[str, tuple[str, str]] = {}
+        members: dict[tuple[str, str], tuple[str, ...]] = {}
+        ids_key = tc.LAST_STEP_VEHICLE_ID_LIST
+        for det, zone, lane in self._detectors:
+            res = dres.get(det)
+            ids = tuple(res[ids_key]) if res else ()
+            members[(zone, lane)] = ids
+            if zone == CZ:
+                for vid in ids:
+                    zone_of[vid] = (CZ, lane)
+            else:
+                for vid in ids:
+                    if vid not in zone_of:
+                        zone_of[vid] = (OZ, lane)
+        for vid in zone_of:
+            if vid not in subscribed:
+                self._subscribe_vehicle(vid)
+        vres = sim.vehicle.getAllSubscriptionResults()
+
+        type_ids = self._veh_type_id
+        end_dist = self._lane_end_dist
+        lane_len = self._lane_length
+        mz = self._mz_prefixes
+        rng = self.range_m
+        inf = math.inf
+        nan = math.nan
+        k_lane, k_pos, k_lead, k_fol = tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_LEADER, tc.VAR_FOLLOWER
+        k_speed, k_acc = tc.VAR_SPEED, tc.VAR_ACCELERATION
+        vehicles: dict[str, VehicleState] = {}
+        drop: list[str] = []
+        make = tuple.__new__
+        vs_cls = VehicleState
+        no_zone = ("", "")
+        for vid, r in vres.items():
+            if vid not in subscribed:
+                continue
+            lane = r[k_lane]
+            pos = r[k_pos]
+            zone, approach = zone_of.get(vid, no_zone)
+            rest = end_dist.get(lane)
+            if rest is not None:
+                dist = rest + lane_len[lane] - pos
+            elif mz and lane.startswith(mz):
+                dist = -pos
+                zone = MZ
+            else:
+                dist = nan
+            if not zone:
+                drop.append(vid)     # last appearance, with zone "": it left the observed area
+            info = infos[vid]
+            lead = r[k_lead]
+            leader_id = lead[0] if lead else ""
+            if leader_id:
+                li = infos.get(leader_id) or self._vehicle_info(leader_id)
+                hf = lead[1] + info.min_gap_m + li.length_m     # headway_from_leader_gap, inlined
+                if hf > rng:
+                    hf, leader_id = inf, ""
+            else:
+                hf = inf
+            fol = r[k_fol]
+            follower_id = fol[0] if fol else ""
+            if follower_id:
+                fi = infos.get(follower_id) or self._vehicle_info(follower_id)
+                hb = fol[1] + fi.min_gap_m + info.length_m      # headway_from_follower_gap, inlined
+                if hb > rng:
+                    hb, follower_id = inf, ""
+            else:
+                hb = inf
+            vehicles[vid] = make(vs_cls, (vid, info.kind, lane, pos, dist, r[k_speed], r[k_acc], zone,
+                                          approach, leader_id, hf, follower_id, hb, info.length_m,
+                                          info.min_gap_m, type_ids[vid]))
+        for vid in drop:
+            sim.vehicle.unsubscribe(vid)
+            subscribed.discard(vid)
+        return Snapshot(time_s, self.step_length_s, vehicles, departed, arrived,
+                        self.layout.tls_id, tls_state, members)

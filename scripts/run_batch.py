@@ -1,0 +1,90 @@
+#!/usr/bin/env python3
+"""Headless batch runs of the mixed-platoon controller over demand files.
+
+    python scripts/run_batch.py --scenario NAME_OR_SUMOCFG --demand A.rou.xml B.rou.xml ... \
+        --method none --jobs N --out DIR [--seed S] [--end SECONDS] [--mpr X] [--step-length DT] \
+        [--fcd] [--config FILE] [--tls ID] [--param KEY=VALUE ...] [--overwrite] [--traci] [--gui]
+
+One process per run, --jobs at a time; each completed run writes DIR/<demand>__<method>__seed<S>/
+(see docs/outputs.md). Exit status: 0 all runs completed, 1 some run failed, 2 bad options/input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+
+def _parser() -> argparse.ArgumentParser:
+    from controller.methods import available_methods
+    p = argparse.ArgumentParser(prog="run_batch.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenario", required=True, help="bundled scenario name (intersection) or a .sumocfg")
+    p.add_argument("--demand", required=True, nargs="+", help="route files, one run each")
+    p.add_argument("--method", default=None, help=f"controller method ({', '.join(available_methods())})")
+    p.add_argument("--jobs", type=int, default=1, help="runs in parallel (default 1)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--seed", type=int, default=None, help="SUMO seed and CAV-marking seed (default 1)")
+    p.add_argument("--end", type=float, default=None, help="simulation end [s] (default: demand served)")
+    p.add_argument("--mpr", type=float, default=None, help="mark vehicles CAV with this probability")
+    p.add_argument("--step-length", type=float, default=None, help="SUMO step [s] (default 0.1)")
+    p.add_argument("--tls", default=None, help="controlled traffic light (default: the single one)")
+    p.add_argument("--fcd", action="store_true", default=None, help="write fcd-output")
+    p.add_argument("--no-blov", action="store_true", help="leave HDVs to SUMO's car-following model")
+    p.add_argument("--traci", action="store_true", help="socket TraCI instead of libsumo")
+    p.add_argument("--gui", action="store_true", help="run sumo-gui over socket TraCI (implies --traci)")
+    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                   help="model parameter (cloud_coordinator.Params field), repeatable")
+    p.add_argument("--config", default=None, help="JSON/TOML file with run options and a 'params' table")
+    p.add_argument("--overwrite", action="store_true", help="replace existing run folders")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    from controller.batch import build_specs, check_output_dir, format_summary, run_batch
+    from controller.config import config_from_mapping, load_config_file, parse_param_overrides
+    from controller.errors import ControllerError
+    from controller.runner import resolve_scenario_path, run_name
+
+    try:
+        resolve_scenario_path(args.scenario)
+        values = load_config_file(args.config) if args.config else {}
+        source = args.config or "command line"
+        cli = {"method": args.method, "seed": args.seed, "end_s": args.end, "mpr": args.mpr,
+               "step_length_s": args.step_length, "tls_id": args.tls, "fcd": args.fcd}
+        fixed = {k: v for k, v in cli.items() if v is not None}
+        if args.no_blov:
+            fixed["blov"] = False
+        if args.traci or args.gui:
+            fixed["use_traci"] = True
+        if args.gui:
+            fixed["gui"] = True
+        base = config_from_mapping(values, source, scenario=args.scenario, demand=args.demand[0], **fixed)
+        if args.param:
+            base = base.replace(params=parse_param_overrides(args.param, base.params))
+        command = [Path(sys.executable).name, "scripts/run_batch.py", *argv]
+        specs = build_specs(base, args.demand, args.out, overwrite=args.overwrite, command=command)
+        if args.jobs < 1:
+            raise ControllerError(f"--jobs: must be >= 1, got {args.jobs}")
+        check_output_dir(args.out, [run_name(s.config) for s in specs], args.overwrite)
+    except ControllerError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    results = run_batch(specs, jobs=args.jobs, progress=not args.no_progress)
+    print(format_summary(results))
+    return 0 if all(r.ok for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
