@@ -1,6 +1,14 @@
 """Cloud coordinator: pure planning for '1+n+1' mixed platoons (no SUMO import).
 
-Public names are re-exported here; see the submodules for details.
+Public names are re-exported here; see the submodules for details:
+
+* :mod:`.params` - ``Params`` (Table 1 defaults, validated), ``ParameterError``;
+* :mod:`.models` - OV/BLOV (eq. 3-5), CAV double integrator (eq. 6-7), Akcelik fuel
+  (eq. 11-12), ``terminal_velocity`` (eq. 13-14);
+* :mod:`.timing` - ``SignalWindow``, ``terminal_time`` (eq. 21-22);
+* :mod:`.platoon` - ``VehicleState``, ``PlatoonSnapshot``, ``form_platoons``;
+* :mod:`.dynamics` / :mod:`.ocp` / :mod:`.solvers` - model, OCP (eq. 8-20) and solver objects;
+* :mod:`.coordinator` - ``Coordinator``, ``Plan``, ``Diagnostics``.
 """
 
 from .params import ParameterError, Params
@@ -9,15 +17,41 @@ from .models import (
     akcelik_fuel_ml,
     akcelik_fuel_rate,
     blov_acceleration,
+    cav_derivative,
     equilibrium_headway,
     equilibrium_speed,
     ov_backward,
     ov_forward,
     terminal_velocity,
+    tractive_power_kw,
+)
+from .timing import SignalWindow, TerminalTime, TerminalTimeError, terminal_time
+from .platoon import (
+    PlatoonFormationError,
+    PlatoonSnapshot,
+    VehicleKind,
+    VehicleState,
+    form_platoons,
+)
+from .dynamics import PlatoonModel
+from .ocp import OcpOptions, OcpTrajectory, PlatoonOCP, SOFT_FAMILIES
+from .solvers import IpoptBackend, SolveResult, SolverOptions
+from .coordinator import (
+    Coordinator,
+    CoordinatorError,
+    CoordinatorOptions,
+    Diagnostics,
+    Plan,
+    WarmStart,
 )
 
 __all__ = [
     "ParameterError", "Params", "TerminalVelocity", "akcelik_fuel_ml", "akcelik_fuel_rate",
-    "blov_acceleration", "equilibrium_headway", "equilibrium_speed", "ov_backward", "ov_forward",
-    "terminal_velocity",
+    "blov_acceleration", "cav_derivative", "equilibrium_headway", "equilibrium_speed",
+    "ov_backward", "ov_forward", "terminal_velocity", "tractive_power_kw",
+    "SignalWindow", "TerminalTime", "TerminalTimeError", "terminal_time",
+    "PlatoonFormationError", "PlatoonSnapshot", "VehicleKind", "VehicleState", "form_platoons",
+    "PlatoonModel", "OcpOptions", "OcpTrajectory", "PlatoonOCP", "SOFT_FAMILIES",
+    "IpoptBackend", "SolveResult", "SolverOptions",
+    "Coordinator", "CoordinatorError", "CoordinatorOptions", "Diagnostics", "Plan", "WarmStart",
 ]

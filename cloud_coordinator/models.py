@@ -184,20 +184,23 @@ def tractive_power_kw(speed_mps: Any, accel_mps2: Any, params: Params,
 
 
 def akcelik_fuel_rate(speed_mps: Any, accel_mps2: Any, params: Params,
-                      smooth_eps: float | None = None) -> Any:
+                      smooth_eps: float | None = None,
+                      smooth_eps_accel: float | None = None) -> Any:
     """Akcelik's instantaneous fuel rate G [mL/s] (eq. 11), vectorised over numpy arrays.
 
     G = alpha + beta_1 P_T + beta_2 (m/1000) a^2 v  (the last term only while a > 0),
     with P_T in kW (eq. 12) and m in kg (m/1000 in tonnes makes beta_2 m a^2 v a rate in mL/s).
     ``smooth_eps`` (same number for kW and m/s^2) replaces both one-sided terms by smooth
-    maxima; see :func:`tractive_power_kw`.
+    maxima; see :func:`tractive_power_kw`. ``smooth_eps_accel`` [m/s^2], if given, is used for
+    the a > 0 switch instead (a_+^2 is already C^1, so a small width suffices there).
+    Smoothing error per vehicle: at most ``beta_1 eps/2 + beta_2 (m/1000) (eps_a/2)^2 v``.
     """
     v, a = speed_mps, accel_mps2
     p_t = tractive_power_kw(v, a, params, smooth_eps)
     if smooth_eps is None:
         a_pos = _fmax(a, 0.0)
     else:
-        a_pos = _smooth_pos(a, smooth_eps)
+        a_pos = _smooth_pos(a, smooth_eps if smooth_eps_accel is None else smooth_eps_accel)
     inertial = params.fuel_beta2_ml_per_kj_mps2 * (params.mass_kg / 1000.0) * a_pos * a_pos * v
     if not _is_symbolic(v, a):
         inertial = np.where(np.asarray(a) > 0, inertial, 0.0) if smooth_eps is None else inertial

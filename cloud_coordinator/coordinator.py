@@ -1,0 +1,432 @@
+"""The Coordinator: from a platoon snapshot and the signal timing to a plan for the CAVs.
+
+``Coordinator(params, method, options).plan(snapshot, signal, t_now_s, warm_start=None)``
+
+1. v*, d* from eq. 13-14 (:func:`models.terminal_velocity`; the same v* for both methods, so
+   their plans are comparable);
+2. t_f from eq. 22 (:func:`timing.terminal_time`) with the lead's distance to the stop line;
+3. the OCP of eq. 8-20 for the platoon structure (built once per structure and cached), solved by
+   IPOPT from a roll-out guess or from a warm start (a previous :class:`Plan`'s ``warm_start``);
+4. a :class:`Plan` with the CAV trajectories on the node grid, the guided vehicles' predicted
+   trajectories and per-solve :class:`Diagnostics`.
+
+Methods (see :mod:`dynamics`): "1+n+1" controls the lead and the trailing CAV (if the snapshot
+has one) and predicts the guided vehicles with BLOV (the given p); "1+n" controls the lead only,
+predicts with p = 1 (no backward-looking effect) and ignores the trailing CAV (not controlled,
+not in the plan, not in the cost).
+
+``plan`` never raises for a numerical or timing problem: it returns a *fallback* plan
+(``Plan.fallback`` True, reason in ``diagnostics.fallback_reason``) in which
+
+* the lead CAV brakes with the constant deceleration that stops it 1 m before the stop line
+  (no braking if it is already past the line, never harder than a_min): a safe "prepare to stop";
+* the trailing CAV (1+n+1) follows its predecessor with a PD law on the gap (reference
+  h_c - 2 m), bounded by the hard acceleration and speed limits;
+* the guided vehicles are predicted by the model.
+
+The SUMO side should keep SUMO's own safety checks active (speedMode 31) in every case.
+Input validation errors (a malformed snapshot or signal window) are raised when those objects
+are constructed, before ``plan`` is called.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field, replace
+from typing import Mapping
+
+import numpy as np
+
+from .dynamics import PlatoonModel
+from .models import terminal_velocity
+from .ocp import OcpOptions, OcpTrajectory, PlatoonOCP
+from .params import Params
+from .platoon import PlatoonSnapshot
+from .solvers import IpoptBackend, SolveResult, SolverOptions
+from .timing import SignalWindow, terminal_time
+
+log = logging.getLogger(__name__)
+
+METHODS = ("1+n+1", "1+n")
+
+
+class CoordinatorError(ValueError):
+    """Bad coordinator configuration (names the field)."""
+
+
+@dataclass(frozen=True)
+class CoordinatorOptions:
+    """Options of :class:`Coordinator`."""
+
+    ocp: OcpOptions = field(default_factory=OcpOptions)
+    solver: SolverOptions = field(default_factory=SolverOptions)
+    time_budget_s: float = 2.0
+    """A solve that takes longer [s] is replaced by the fallback plan."""
+    min_horizon_s: float = 2.0
+    """Shorter horizons t_f - t_now [s] are not optimised (fallback)."""
+    max_horizon_s: float = 150.0
+    """Longer horizons [s] are not optimised (fallback)."""
+    hard_tol: float = 1e-3
+    """Largest accepted violation of a hard constraint (m/s^2, m/s, m)."""
+    fallback_horizon_s: float = 20.0
+    """Horizon [s] of a fallback plan when t_f is unknown."""
+
+    def __post_init__(self) -> None:
+        for name in ("time_budget_s", "min_horizon_s", "max_horizon_s", "hard_tol",
+                     "fallback_horizon_s"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v <= 0:
+                raise CoordinatorError(f"CoordinatorOptions.{name}: must be finite and > 0, got {v!r}")
+        if self.min_horizon_s >= self.max_horizon_s:
+            raise CoordinatorError("CoordinatorOptions.min_horizon_s: must be < max_horizon_s")
+
+
+@dataclass(frozen=True)
+class Diagnostics:
+    """Per-solve diagnostics.
+
+    Attributes:
+        status: solver return status, or the fallback's cause if no solve ran.
+        success: the solver reported success (independent of the checks done afterwards).
+        iterations: solver iterations (-1 if no solve ran).
+        wall_time_s: wall time of the solver call [s].
+        solver_wall_time_s: the solver's own t_wall_total [s].
+        total_time_s: wall time of the whole ``plan`` call [s] (guess, solve, checks).
+        build_time_s: time spent building a new OCP/solver in this call [s] (0 if cached).
+        warm_started: multipliers were passed to the solver.
+        objective_terms: terminal_position, terminal_speed, terminal_gap (eq. 9 terms),
+            fuel_ml (smoothed running cost), penalty (L1 slack penalties), regularisation.
+        violations: largest violation per soft family over the nodes 1..N (from the states).
+        hard_violations: largest violation per hard family, and the one-interval RK4
+            roll-out mismatch of the collocation nodes [m or m/s].
+        fuel_smoothing_error_ml: |smoothed - exact| fuel of the planned trajectory [mL]
+            (rectangle rule on the nodes).
+        fallback_reason: why the fallback plan was returned (None for an optimised plan).
+    """
+
+    status: str
+    success: bool
+    iterations: int
+    wall_time_s: float
+    solver_wall_time_s: float
+    total_time_s: float
+    build_time_s: float
+    warm_started: bool
+    objective_terms: Mapping[str, float]
+    violations: Mapping[str, float]
+    hard_violations: Mapping[str, float]
+    fuel_smoothing_error_ml: float
+    fallback_reason: str | None = None
+
+
+@dataclass(frozen=True)
+class WarmStart:
+    """What a later solve of the same platoon needs to start warm (opaque to callers)."""
+
+    key: tuple
+    vehicle_ids: tuple[str, ...]
+    t_grid: np.ndarray
+    trajectory: OcpTrajectory
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A plan on the node grid ``t_grid`` (absolute s, N+1 nodes).
+
+    Accelerations are per interval (length N, held constant between nodes); speeds [m/s] and
+    positions [m, x = -(distance to the stop line)] are per node (N+1). ``trailing_*`` is None
+    when no trailing CAV is controlled. ``guided_positions`` / ``guided_speeds`` are (N+1, n)
+    predictions of the guided vehicles ``guided_ids``.
+    """
+
+    method: str
+    lead_id: str
+    trailing_id: str | None
+    guided_ids: tuple[str, ...]
+    t_grid: np.ndarray
+    lead_accel: np.ndarray
+    lead_speed: np.ndarray
+    lead_position: np.ndarray
+    trailing_accel: np.ndarray | None
+    trailing_speed: np.ndarray | None
+    trailing_position: np.ndarray | None
+    guided_positions: np.ndarray
+    guided_speeds: np.ndarray
+    v_star: float
+    t_f: float
+    diagnostics: Diagnostics
+    fallback: bool
+    warm_start: WarmStart | None = None
+
+    @property
+    def controlled_ids(self) -> tuple[str, ...]:
+        return (self.lead_id,) if self.trailing_id is None else (self.lead_id, self.trailing_id)
+
+    def commanded_speed(self, vehicle_id: str, t_abs_s: float) -> float:
+        """Planned speed [m/s] of a controlled CAV at absolute time ``t_abs_s``.
+
+        Linear between nodes (exact for the piecewise-constant acceleration); before the grid
+        the first node's speed, after ``t_f`` the terminal speed. Raises KeyError for a vehicle
+        this plan does not control.
+        """
+        if vehicle_id == self.lead_id:
+            v = self.lead_speed
+        elif self.trailing_id is not None and vehicle_id == self.trailing_id:
+            v = self.trailing_speed
+        else:
+            raise KeyError(f"vehicle {vehicle_id!r} is not controlled by this plan "
+                           f"(controlled: {self.controlled_ids})")
+        return float(np.interp(t_abs_s, self.t_grid, v))
+
+    def commanded_accel(self, vehicle_id: str, t_abs_s: float) -> float:
+        """Planned acceleration [m/s^2] of a controlled CAV at ``t_abs_s`` (0 outside the grid)."""
+        if vehicle_id == self.lead_id:
+            a = self.lead_accel
+        elif self.trailing_id is not None and vehicle_id == self.trailing_id:
+            a = self.trailing_accel
+        else:
+            raise KeyError(f"vehicle {vehicle_id!r} is not controlled by this plan")
+        if t_abs_s < self.t_grid[0] or t_abs_s >= self.t_grid[-1]:
+            return 0.0
+        k = int(np.searchsorted(self.t_grid, t_abs_s, side="right") - 1)
+        return float(a[min(k, len(a) - 1)])
+
+
+class Coordinator:
+    """Plans "1+n+1" (or the "1+n" benchmark) platoons; caches one OCP and solver per structure."""
+
+    def __init__(self, params: Params | None = None, method: str = "1+n+1",
+                 options: CoordinatorOptions | None = None) -> None:
+        if method not in METHODS:
+            raise CoordinatorError(f"method: expected one of {METHODS}, got {method!r}")
+        self.params = params or Params()
+        self.method = method
+        self.options = options or CoordinatorOptions()
+        self.v_star, self.d_star = terminal_velocity(self.params)
+        self._cache: dict[tuple, IpoptBackend] = {}
+
+    # --- structure ----------------------------------------------------------------------------
+    def model_for(self, snapshot: PlatoonSnapshot) -> PlatoonModel:
+        """The prediction model this coordinator uses for a snapshot."""
+        if self.method == "1+n":
+            return PlatoonModel(snapshot.n, False, self.params.replace(p=1.0))
+        return PlatoonModel(snapshot.n, snapshot.trailing is not None, self.params)
+
+    def _key(self, model: PlatoonModel) -> tuple:
+        return (self.method, model.n_guided, model.has_trailing)
+
+    def solver_for(self, model: PlatoonModel) -> tuple[IpoptBackend, float]:
+        """The cached solver of a structure (building it on first use) and the build time [s]."""
+        key = self._key(model)
+        if key in self._cache:
+            return self._cache[key], 0.0
+        t0 = time.perf_counter()
+        solver_opts = self.options.solver
+        budget = min(solver_opts.max_wall_time_s, self.options.time_budget_s)
+        if budget != solver_opts.max_wall_time_s:
+            solver_opts = replace(solver_opts, max_wall_time_s=budget)
+        backend = IpoptBackend(PlatoonOCP(model, self.options.ocp), solver_opts)
+        self._cache[key] = backend
+        return backend, time.perf_counter() - t0
+
+    def prepare(self, n_values, with_trailing: bool = True) -> None:
+        """Build the solvers for these platoon sizes ahead of time (optional)."""
+        for n in n_values:
+            has_t = with_trailing and self.method == "1+n+1"
+            prm = self.params.replace(p=1.0) if self.method == "1+n" else self.params
+            self.solver_for(PlatoonModel(int(n), has_t, prm))
+
+    @staticmethod
+    def _members(snapshot: PlatoonSnapshot, model: PlatoonModel):
+        vehicles = (snapshot.lead, *snapshot.guided)
+        if model.has_trailing:
+            vehicles = (*vehicles, snapshot.trailing)
+        return vehicles
+
+    # --- planning -----------------------------------------------------------------------------
+    def plan(self, snapshot: PlatoonSnapshot, signal: SignalWindow, t_now_s: float,
+             warm_start: WarmStart | None = None) -> Plan:
+        """Plan the platoon's CAVs from ``t_now_s`` to t_f (see module docstring)."""
+        t_start = time.perf_counter()
+        model = self.model_for(snapshot)
+        members = self._members(snapshot, model)
+        x_init = np.concatenate([[v.position_m for v in members], [v.speed_mps for v in members]])
+        t_f = np.nan
+        build_time = 0.0
+        try:
+            tt = terminal_time(-snapshot.lead.position_m, t_now_s, signal, self.v_star, self.params)
+            t_f = tt.t_f_s
+            horizon = t_f - t_now_s
+            if horizon < self.options.min_horizon_s:
+                return self._fallback(snapshot, model, x_init, t_now_s, t_f, "horizon_too_short",
+                                      t_start)
+            if horizon > self.options.max_horizon_s:
+                return self._fallback(snapshot, model, x_init, t_now_s, t_f, "horizon_too_long",
+                                      t_start)
+            backend, build_time = self.solver_for(model)
+            ocp = backend.ocp
+            key = self._key(model)
+            t_grid = t_now_s + np.linspace(0.0, horizon, ocp.options.n_intervals + 1)
+            lam_x = lam_g = None
+            if (warm_start is not None and warm_start.key == key
+                    and warm_start.vehicle_ids == tuple(v.vehicle_id for v in members)):
+                guess = _shift(ocp, warm_start, t_grid, x_init)
+                lam_x, lam_g = warm_start.lam_x, warm_start.lam_g
+            else:
+                guess = ocp.initial_guess(x_init, horizon, self.v_star)
+            res = backend.solve(x_init, horizon, self.v_star, ocp.pack(guess), lam_x, lam_g)
+            return self._finish(snapshot, model, ocp, res, x_init, t_grid, t_f, build_time,
+                                t_start)
+        except Exception as exc:  # noqa: BLE001 - never propagate into the simulation loop
+            log.warning("plan for platoon %s failed: %s: %s", snapshot.lead.vehicle_id,
+                        type(exc).__name__, exc)
+            return self._fallback(snapshot, model, x_init, t_now_s, t_f,
+                                  f"exception:{type(exc).__name__}: {exc}", t_start,
+                                  build_time=build_time)
+
+    def _finish(self, snapshot, model, ocp: PlatoonOCP, res: SolveResult, x_init, t_grid, t_f,
+                build_time, t_start) -> Plan:
+        horizon = t_grid[-1] - t_grid[0]
+        traj = ocp.unpack(res.w)
+        p = ocp.parameters(horizon, self.v_star)
+        terms = {k: float(v) for k, v in ocp.terms_function(w=res.w, p=p).items()}
+        soft = {k: float(np.max(v, initial=0.0)) for k, v in ocp.violations(traj.states).items()}
+        hard = ocp.hard_violations(traj, x_init, horizon)
+        smooth_err = _fuel_smoothing_error(model, traj, horizon, ocp.options.fuel_smooth_eps,
+                                           ocp.options.fuel_smooth_eps_accel)
+        reason = None
+        if not res.success:
+            reason = f"solver:{res.status}"
+        elif res.wall_time_s > self.options.time_budget_s:
+            reason = "time_budget"
+        elif max(hard["cav_accel"], hard["cav_speed"], hard["lead_terminal"],
+                 hard["initial_state"]) > self.options.hard_tol:
+            reason = "hard_constraint_violation"
+        elif not np.all(np.isfinite(traj.states)):
+            reason = "non_finite"
+        diag = Diagnostics(res.status, res.success, res.iterations, res.wall_time_s,
+                           res.solver_wall_time_s, time.perf_counter() - t_start, build_time,
+                           res.warm_started, terms, soft, hard, smooth_err, reason)
+        if reason is not None:
+            log.info("platoon %s: fallback (%s)", snapshot.lead.vehicle_id, reason)
+            return self._fallback(snapshot, model, x_init, t_grid[0], t_f, reason, t_start,
+                                  diag=diag)
+        warm = WarmStart(self._key(model), tuple(v.vehicle_id for v in self._members(snapshot, model)),
+                         t_grid, traj, res.lam_x, res.lam_g)
+        return self._make_plan(snapshot, model, t_grid, traj.states, traj.controls, t_f, diag,
+                               False, warm)
+
+    def _make_plan(self, snapshot, model, t_grid, states, controls, t_f, diag, fallback,
+                   warm) -> Plan:
+        xs, vs = model.split(states)
+        m, n = model.n_vehicles, model.n_guided
+        trailing = model.has_trailing
+        return Plan(
+            method=self.method, lead_id=snapshot.lead.vehicle_id,
+            trailing_id=snapshot.trailing.vehicle_id if trailing else None,
+            guided_ids=tuple(v.vehicle_id for v in snapshot.guided), t_grid=np.asarray(t_grid),
+            lead_accel=controls[:, 0].copy(), lead_speed=vs[:, 0].copy(),
+            lead_position=xs[:, 0].copy(),
+            trailing_accel=controls[:, 1].copy() if trailing else None,
+            trailing_speed=vs[:, m - 1].copy() if trailing else None,
+            trailing_position=xs[:, m - 1].copy() if trailing else None,
+            guided_positions=xs[:, 1:1 + n].copy(), guided_speeds=vs[:, 1:1 + n].copy(),
+            v_star=self.v_star, t_f=float(t_f), diagnostics=diag, fallback=fallback,
+            warm_start=warm)
+
+    def _fallback(self, snapshot, model, x_init, t_now_s, t_f, reason, t_start, diag=None,
+                  build_time=0.0) -> Plan:
+        prm = self.params
+        horizon = (t_f - t_now_s) if np.isfinite(t_f) and t_f - t_now_s > 0 else np.nan
+        if not np.isfinite(horizon) or horizon < self.options.min_horizon_s or \
+                horizon > self.options.max_horizon_s:
+            horizon = self.options.fallback_horizon_s
+        N = self.options.ocp.n_intervals
+        dt = horizon / N
+        m = model.n_vehicles
+        dist = -x_init[0]
+        v0 = x_init[m]
+        if dist > 1.0:
+            a_lead = -v0 * v0 / (2.0 * (dist - 1.0))
+        elif dist > 0:
+            a_lead = prm.a_min_mps2
+        else:
+            a_lead = 0.0
+        a_lead = float(np.clip(a_lead, prm.a_min_mps2, 0.0))
+        states, controls = [np.asarray(x_init, float)], []
+        x = states[0].copy()
+        for _ in range(N):
+            v = x[m:]
+            u0 = max(a_lead, -v[0] / dt) if v[0] > 0 else 0.0
+            u = [u0]
+            if model.has_trailing:
+                gap = x[m - 2] - x[m - 1]
+                ut = 0.5 * (gap - (prm.h_c_m - 2.0)) + (v[m - 2] - v[m - 1])
+                ut = float(np.clip(ut, max(prm.a_min_mps2, (prm.v_min_mps - v[m - 1]) / dt),
+                                   min(prm.a_max_mps2, (prm.v_max_mps - v[m - 1]) / dt)))
+                u.append(ut)
+            u = np.array(u)
+            controls.append(u)
+            x = _rk4_numpy(model, x, u, dt, 8)
+            states.append(x.copy())
+        states_arr, controls_arr = np.array(states), np.array(controls)
+        if diag is None:
+            diag = Diagnostics(reason, False, -1, 0.0, float("nan"), 0.0, build_time, False, {},
+                               {}, {}, float("nan"), reason)
+        diag = Diagnostics(**{**diag.__dict__, "fallback_reason": reason,
+                              "total_time_s": time.perf_counter() - t_start})
+        t_grid = t_now_s + np.linspace(0.0, horizon, N + 1)
+        return self._make_plan(snapshot, model, t_grid, states_arr, controls_arr,
+                               t_f if np.isfinite(t_f) else t_grid[-1], diag, True, None)
+
+
+def _rk4_numpy(model: PlatoonModel, x: np.ndarray, u: np.ndarray, dt: float,
+               substeps: int) -> np.ndarray:
+    m = model.n_vehicles
+
+    def f(s):
+        return np.concatenate([s[m:], np.asarray(model.accelerations(s, u), float)])
+
+    h = dt / substeps
+    for _ in range(substeps):
+        k1 = f(x)
+        k2 = f(x + h / 2 * k1)
+        k3 = f(x + h / 2 * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def _fuel_smoothing_error(model: PlatoonModel, traj: OcpTrajectory, horizon: float,
+                          eps: float, eps_a: float) -> float:
+    dt = horizon / len(traj.controls)
+    total = 0.0
+    for k, u in enumerate(traj.controls):
+        s = traj.states[k]
+        total += abs(float(model.fuel_rate(s, u, eps, eps_a))
+                     - float(model.fuel_rate(s, u, None))) * dt
+    return total
+
+
+def _shift(ocp: PlatoonOCP, warm: WarmStart, t_grid: np.ndarray, x_init: np.ndarray) -> OcpTrajectory:
+    """Interpolate a previous solution onto a new node grid (states linear, controls held)."""
+    old_t = warm.t_grid
+    tr = warm.trajectory
+    states = np.column_stack([np.interp(t_grid, old_t, tr.states[:, j])
+                              for j in range(tr.states.shape[1])])
+    states[0] = x_init
+    mids = 0.5 * (t_grid[:-1] + t_grid[1:])
+    idx = np.clip(np.searchsorted(old_t, mids, side="right") - 1, 0, len(tr.controls) - 1)
+    controls = tr.controls[idx]
+    slacks = {fam: np.maximum(v, 0.0) + 1e-6 for fam, v in ocp.violations(states).items()}
+    same = len(old_t) == len(t_grid) and np.allclose(old_t, t_grid)
+    inner = tr.inner if same else None
+    if same:
+        states = tr.states.copy()
+        states[0] = x_init
+        controls = tr.controls
+        slacks = tr.slacks
+    return OcpTrajectory(states, controls, slacks, inner)

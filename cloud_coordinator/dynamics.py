@@ -1,0 +1,149 @@
+"""Prediction model of a mixed platoon: the *model* object of the model / OCP / solver split.
+
+A :class:`PlatoonModel` describes one platoon structure: the lead CAV (vehicle 0, double
+integrator, eq. 6), ``n`` guided vehicles (BLOV, eq. 3-5; guided CAVs are modelled as HDVs, as
+in the paper) and optionally the trailing CAV (vehicle n+1, double integrator, eq. 7).
+
+State layout ``X = [x_0 .. x_{m-1}, v_0 .. v_{m-1}]`` (positions [m] then speeds [m/s], front to
+back, ``m`` vehicles); controls ``U = [u_lead]`` or ``[u_lead, u_trailing]`` [m/s^2].
+
+The same model serves both benchmark variants:
+
+* "1+n+1": guided vehicles use BLOV with the given ``p``; the trailing CAV is controlled.
+* "1+n" (Chen et al.): the prediction model ignores the backward-looking effect (``p = 1``) and
+  has no trailing vehicle; only the lead is controlled.
+
+A guided vehicle without a follower in the model (the last one when there is no trailing CAV)
+gets the free-road limit of V_B, exactly like :func:`models.blov_acceleration` with ``inf``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from .models import akcelik_fuel_rate, ov_backward, ov_backward_free, ov_forward
+from .params import Params
+
+
+@dataclass(frozen=True)
+class PlatoonModel:
+    """Structure and dynamics of one platoon (see module docstring).
+
+    Attributes:
+        n_guided: number of guided vehicles n (>= 0).
+        has_trailing: whether a controlled trailing CAV closes the platoon.
+        params: model parameters; ``params.p`` is the BLOV factor used for prediction.
+    """
+
+    n_guided: int
+    has_trailing: bool
+    params: Params
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.n_guided, (int, np.integer)) or self.n_guided < 0:
+            raise ValueError(f"PlatoonModel.n_guided: must be an integer >= 0, got {self.n_guided!r}")
+
+    # --- layout ---------------------------------------------------------------------------
+    @property
+    def n_vehicles(self) -> int:
+        return 1 + self.n_guided + (1 if self.has_trailing else 0)
+
+    @property
+    def n_states(self) -> int:
+        return 2 * self.n_vehicles
+
+    @property
+    def n_controls(self) -> int:
+        return 2 if self.has_trailing else 1
+
+    @property
+    def guided_indices(self) -> range:
+        """Vehicle indices of the guided vehicles (1..n)."""
+        return range(1, 1 + self.n_guided)
+
+    @property
+    def controlled_indices(self) -> tuple[int, ...]:
+        """Vehicle indices of the controlled CAVs, in control order."""
+        return (0, self.n_vehicles - 1) if self.has_trailing else (0,)
+
+    # --- dynamics (symbolic or numeric, same code) ----------------------------------------
+    def accelerations(self, state, control):
+        """All vehicles' accelerations [m/s^2] for state X and controls U (CasADi or numpy)."""
+        m, prm = self.n_vehicles, self.params
+        x, v = state[:m], state[m:]
+        acc = [control[0]]
+        for i in self.guided_indices:
+            vf = ov_forward(x[i - 1] - x[i], prm)
+            if i + 1 < m:
+                vb = ov_backward(x[i] - x[i + 1], prm)
+            else:
+                vb = ov_backward_free(prm)
+            acc.append(prm.sensitivity_per_s * (vf + vb - v[i]))
+        if self.has_trailing:
+            acc.append(control[1])
+        return acc
+
+    def fuel_rate(self, state, control, smooth_eps: float | None,
+                  smooth_eps_accel: float | None = None):
+        """Platoon fuel rate L of eq. 10 [mL/s] (smoothed when ``smooth_eps`` [kW] is given;
+        ``smooth_eps_accel`` [m/s^2] for the a > 0 switch)."""
+        m = self.n_vehicles
+        acc = self.accelerations(state, control)
+        total = 0
+        for i in range(m):
+            total = total + akcelik_fuel_rate(state[m + i], acc[i], self.params, smooth_eps,
+                                              smooth_eps_accel)
+        return total
+
+    @cached_property
+    def symbols(self) -> tuple[ca.SX, ca.SX]:
+        return ca.SX.sym("X", self.n_states), ca.SX.sym("U", self.n_controls)
+
+    @cached_property
+    def ode(self) -> ca.Function:
+        """``f(X, U) -> Xdot`` as an SX Function."""
+        X, U = self.symbols
+        m = self.n_vehicles
+        xdot = ca.vertcat(X[m:], *self.accelerations(X, U))
+        return ca.Function("platoon_ode", [X, U], [xdot], ["X", "U"], ["Xdot"])
+
+    @cached_property
+    def accel_function(self) -> ca.Function:
+        X, U = self.symbols
+        return ca.Function("platoon_acc", [X, U], [ca.vertcat(*self.accelerations(X, U))])
+
+    def integrator(self, substeps: int, smooth_eps: float | None) -> ca.Function:
+        """One control interval: ``F(X, U, dt) -> (X_next, fuel_mL)``.
+
+        Explicit RK4 with ``substeps`` equal sub-steps of length dt/substeps, the control held
+        constant (zero-order hold). The fuel integral uses the rectangle rule at each sub-step's
+        start. ``dt`` is symbolic so one NLP serves every horizon length.
+        """
+        if substeps < 1:
+            raise ValueError(f"substeps: must be >= 1, got {substeps!r}")
+        X, U = self.symbols
+        dt = ca.SX.sym("dt")
+        h = dt / substeps
+        xk = X
+        fuel = 0
+        f = self.ode
+        for _ in range(substeps):
+            fuel = fuel + h * self.fuel_rate(xk, U, smooth_eps)
+            k1 = f(xk, U)
+            k2 = f(xk + h / 2 * k1, U)
+            k3 = f(xk + h / 2 * k2, U)
+            k4 = f(xk + h * k3, U)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return ca.Function("platoon_step", [X, U, dt], [xk, fuel], ["X", "U", "dt"],
+                           ["X_next", "fuel"])
+
+    # --- numpy helpers --------------------------------------------------------------------
+    def split(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(positions [m], speeds [m/s]) of a numeric state (last axis = state)."""
+        m = self.n_vehicles
+        state = np.asarray(state, float)
+        return state[..., :m], state[..., m:]

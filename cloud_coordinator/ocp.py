@@ -1,0 +1,486 @@
+"""The platoon optimal control problem (eq. 8-20) as a parametric NLP: the *OCP* object.
+
+Transcription: direct collocation (Radau IIA, ``collocation_degree`` points per interval,
+L-stable, order 2d-1: suited to the stiff BLOV dynamics) on a fixed number ``N`` of control
+intervals; the interval length ``dt = (t_f - t_0) / N`` is an NLP *parameter*, so one NLP (and
+one solver) per platoon structure serves every horizon and every initial state. The CAV
+accelerations are constant on each interval. (Multiple shooting with RK4 sub-steps was tried
+first: its exact Hessian is about 10x more expensive to evaluate for the same accuracy.)
+An RK4 roll-out of the same model (:meth:`PlatoonModel.integrator`) gives the initial guess.
+
+Decision variables are laid out stage-wise (``X_0, U_0, Z_0, X_1, S_1, U_1, Z_1, ..., X_N, S_N``,
+Z = inner collocation states) and the
+constraints likewise (collocation equations of interval k, then the path constraints of node
+k+1). Note: fatrop's automatic structure detection (tried) still rejects this NLP, because the
+Radau end point X_{k+1} appears inside the collocation equations instead of in a gap-closing
+constraint ``X_{k+1} - F(X_k, U_k) = 0``; a fatrop back-end needs Z_kd as a stage control and
+an explicit ``X_{k+1} - Z_kd = 0``.
+
+Cost (eq. 8-12), in mL and squared errors as in the paper, divided by ``cost_scale`` inside the
+NLP for conditioning only:
+
+* terminal (eq. 9): ``w1 x_0(t_f)^2 + w2 sum_i (v_i(t_f) - v*)^2 + w3 (x_0 - x_{n+1})^2``
+  (x_star = 0 is the stop line; the gap term only when a trailing CAV exists);
+* running: integral of Akcelik's fuel rate of all modelled vehicles, with the two one-sided
+  terms smoothed (error per vehicle at most ``beta_1 eps/2 + beta_2 (m/1000) (eps/2)^2 v``);
+* exact L1 penalties ``rho * sum(slack)`` for the softened constraint families, plus a small
+  ``rho_quadratic * sum(slack^2)``;
+* a small regularisation of the CAV accelerations and their changes (``accel_reg``,
+  ``jerk_reg``; not in the paper, reported separately).
+
+Constraints, enforced at the nodes k = 1..N:
+
+* hard: CAV accelerations (18) and speeds (17) of the controlled CAVs (simple bounds; with the
+  zero-order-hold control the node bounds imply the bounds over the whole interval), the lead's
+  terminal window (19): ``-x0_max <= x_0(t_f) <= 0``;
+* soft (slack >= 0, exact penalty): ``guided_gap`` (15) for guided vehicles, ``trailing_gap_min``
+  (lower side of 16, i.e. 15 for the trailing CAV), ``trailing_gap_max`` (upper side of 16),
+  ``guided_accel`` (18) and ``guided_speed`` (17) of the guided vehicles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from .dynamics import PlatoonModel
+from .params import Params
+
+SOFT_FAMILIES = ("guided_gap", "trailing_gap_min", "trailing_gap_max", "guided_accel",
+                 "guided_speed")
+"""Names of the softened constraint families (see module docstring)."""
+
+
+@dataclass(frozen=True)
+class OcpOptions:
+    """Transcription and penalty options of :class:`PlatoonOCP`.
+
+    Penalty weights are in objective units (the paper's, before ``cost_scale``) per unit of
+    violation (m, m/s or m/s^2) per node; they must exceed the constraints' multipliers for the
+    penalty to be exact (then a feasible problem has zero slack).
+    """
+
+    n_intervals: int = 50
+    """Number N of control intervals (piecewise-constant CAV accelerations)."""
+    collocation_degree: int = 3
+    """Radau IIA collocation points per interval (order 2d-1, L-stable: fits stiff BLOV)."""
+    rollout_substeps: int = 8
+    """RK4 sub-steps per interval of the roll-outs used for the initial guess and checks."""
+    fuel_smooth_eps: float = 2.0
+    """Smoothing width eps [kW] of the clip P_T = max(0, .) in Akcelik's model. Tractive powers
+    are tens of kW, so a narrower kink (0.1 kW was tried) makes IPOPT need 2-4x the
+    iterations; the error is at most beta_1 eps / 2 = 0.072 mL/s per vehicle, at the kink only,
+    and each plan reports the integrated error."""
+    fuel_smooth_eps_accel: float = 0.1
+    """Smoothing width [m/s^2] of the a > 0 switch of the inertial term (error <= 2e-4 v mL/s)."""
+    cost_scale: float = 1e4
+    """The NLP minimises J / cost_scale."""
+    accel_reg: float = 0.5
+    """Weight [objective units / ((m/s^2)^2 s)] of a small ``integral u^2 dt`` regularisation of
+    the CAV controls. Not in the paper: without it the fuel model is flat in u while braking
+    (P_T clipped at 0), which leaves the NLP degenerate. Reported as its own objective term."""
+    jerk_reg: float = 0.5
+    """Weight [objective units / (m/s^2)^2] of ``sum (u_k - u_{k-1})^2`` (same purpose)."""
+    rho_guided_gap: float = 1e7
+    rho_trailing_gap_min: float = 1e7
+    rho_trailing_gap_max: float = 1e6
+    rho_guided_accel: float = 1e3
+    rho_guided_speed: float = 1e6
+    rho_quadratic: float = 1e3
+    """Weight of an added ``sum(slack^2)`` for every soft family (objective units per unit^2 per
+    node). It does not change which violations are zero (the L1 part stays exact) but gives the
+    slack directions curvature; without it IPOPT wanders along the flat L1 faces for hundreds of
+    iterations when violations are unavoidable."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.n_intervals, int) or self.n_intervals < 2:
+            raise ValueError(f"OcpOptions.n_intervals: must be an integer >= 2, got {self.n_intervals!r}")
+        for name in ("collocation_degree", "rollout_substeps"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"OcpOptions.{name}: must be an integer >= 1, got {value!r}")
+        for name in ("fuel_smooth_eps", "fuel_smooth_eps_accel", "cost_scale", "accel_reg", "jerk_reg", "rho_guided_gap", "rho_trailing_gap_min",
+                     "rho_trailing_gap_max", "rho_guided_accel", "rho_guided_speed", "rho_quadratic"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"OcpOptions.{name}: must be finite and > 0, got {value!r}")
+
+    def rho(self, family: str) -> float:
+        return float(getattr(self, f"rho_{family}"))
+
+
+@dataclass(frozen=True)
+class _Block:
+    start: int
+    size: int
+
+    def take(self, vec: np.ndarray) -> np.ndarray:
+        return vec[self.start:self.start + self.size]
+
+
+@dataclass
+class OcpLayout:
+    """Index map of the decision vector w and of the constraint vector g."""
+
+    x: list[_Block] = field(default_factory=list)          # X_k, k = 0..N
+    z: list[list[_Block]] = field(default_factory=list)    # inner collocation states per interval
+    u: list[_Block] = field(default_factory=list)          # U_k, k = 0..N-1
+    s: dict[str, list[_Block]] = field(default_factory=dict)  # slacks per family, nodes 1..N
+    n_w: int = 0
+    n_g: int = 0
+
+
+@dataclass(frozen=True)
+class OcpTrajectory:
+    """A primal trajectory of the OCP on its node grid.
+
+    Attributes:
+        states: (N+1, n_states) node states (positions [m] then speeds [m/s]).
+        controls: (N, n_controls) CAV accelerations [m/s^2], constant on each interval.
+        slacks: family -> (N, k) slack values at nodes 1..N.
+        inner: (N, d-1, n_states) states at the inner collocation points, or None (then
+            :meth:`PlatoonOCP.pack` interpolates linearly between the nodes).
+    """
+
+    states: np.ndarray
+    controls: np.ndarray
+    slacks: dict[str, np.ndarray]
+    inner: np.ndarray | None = None
+
+
+class PlatoonOCP:
+    """Parametric NLP of one platoon structure; build once, solve many times.
+
+    NLP parameters ``P = [dt, v_star, w1, w2, w3]``; the initial state enters through the
+    bounds of ``X_0`` (lbx = ubx). Use :meth:`bounds`, :meth:`pack`, :meth:`unpack`.
+    """
+
+    def __init__(self, model: PlatoonModel, options: OcpOptions | None = None) -> None:
+        self.model = model
+        self.options = options or OcpOptions()
+        self.params: Params = model.params
+        self._build()
+
+    # --- construction -----------------------------------------------------------------------
+    def _families(self) -> dict[str, int]:
+        """Slack count per node for each soft family present in this structure."""
+        n = self.model.n_guided
+        fam = {"guided_gap": n, "guided_accel": n, "guided_speed": n}
+        if self.model.has_trailing:
+            fam["trailing_gap_min"] = 1
+            fam["trailing_gap_max"] = 1
+        return {k: v for k, v in fam.items() if v > 0}
+
+    def _build(self) -> None:
+        mdl, opt, prm = self.model, self.options, self.params
+        N, nx, nu, m = opt.n_intervals, mdl.n_states, mdl.n_controls, mdl.n_vehicles
+        d = opt.collocation_degree
+        fams = self._families()
+        tau = [0.0] + list(ca.collocation_points(d, "radau"))
+        C, B = _collocation_matrices(tau)
+        ode = mdl.ode
+        A = mdl.accel_function
+        P = ca.SX.sym("P", 5)
+        dt, v_star, w1, w2, w3 = P[0], P[1], P[2], P[3], P[4]
+        lay = OcpLayout(s={k: [] for k in fams})
+        w, g, lbg, ubg = [], [], [], []
+        pos = 0
+
+        def new_var(name: str, size: int) -> tuple[ca.SX, _Block]:
+            nonlocal pos
+            var = ca.SX.sym(name, size)
+            blk = _Block(pos, size)
+            pos += size
+            w.append(var)
+            return var, blk
+
+        ncon = 0
+
+        def add_con(expr: ca.SX, lo: float | list, hi: float | list) -> None:
+            nonlocal ncon
+            size = expr.shape[0]
+            g.append(expr)
+            lbg.extend(np.broadcast_to(lo, (size,)).tolist())
+            ubg.extend(np.broadcast_to(hi, (size,)).tolist())
+            ncon += size
+
+        L, dsafe, hc = prm.vehicle_length_m, prm.d_safe_m, prm.h_c_m
+        eps, eps_a = opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel
+        inf = np.inf
+        penalty = 0
+        fuel = 0
+        reg = 0
+        Xk, blk = new_var("X_0", nx)
+        lay.x.append(blk)
+        Uprev = None
+        for k in range(N):
+            Uk, blk = new_var(f"U_{k}", nu)
+            lay.u.append(blk)
+            reg = reg + opt.accel_reg * dt * ca.sumsqr(Uk)
+            if Uprev is not None:
+                reg = reg + opt.jerk_reg * ca.sumsqr(Uk - Uprev)
+            Uprev = Uk
+            Z = []
+            zblocks = []
+            for j in range(1, d):
+                Zj, blk = new_var(f"Z_{k}_{j}", nx)
+                Z.append(Zj)
+                zblocks.append(blk)
+            Xn, blk = new_var(f"X_{k + 1}", nx)
+            Z.append(Xn)
+            lay.z.append(zblocks)
+            lay.x.append(blk)
+            pts = [Xk] + Z
+            for j in range(1, d + 1):
+                xp = sum(C[r, j] * pts[r] for r in range(d + 1))
+                add_con(xp - dt * ode(pts[j], Uk), 0.0, 0.0)
+                fuel = fuel + dt * B[j] * mdl.fuel_rate(pts[j], Uk, eps, eps_a)
+            Xk = Xn
+            # path constraints at node k+1 (soft families)
+            x, v = Xk[:m], Xk[m:]
+            S = {}
+            for fam_name, size in fams.items():
+                S[fam_name], blk = new_var(f"S_{fam_name}_{k + 1}", size)
+                lay.s[fam_name].append(blk)
+                penalty = penalty + opt.rho(fam_name) * ca.sum1(S[fam_name]) \
+                    + opt.rho_quadratic * ca.sumsqr(S[fam_name])
+            n = mdl.n_guided
+            if n:
+                gi = ca.vertcat(*[x[i - 1] - x[i] - L for i in mdl.guided_indices])
+                add_con(gi + S["guided_gap"], dsafe, inf)
+                acc = A(Xk, ca.DM.zeros(nu))  # guided accelerations do not depend on U
+                ag = acc[1:1 + n]
+                add_con(ag + S["guided_accel"], prm.a_min_mps2, inf)
+                add_con(ag - S["guided_accel"], -inf, prm.a_max_mps2)
+                vg = v[1:1 + n]
+                add_con(vg + S["guided_speed"], prm.v_min_mps, inf)
+                add_con(vg - S["guided_speed"], -inf, prm.v_max_mps)
+            if mdl.has_trailing:
+                gt = x[m - 2] - x[m - 1]
+                add_con(gt + S["trailing_gap_min"], dsafe + L, inf)
+                add_con(gt - S["trailing_gap_max"], -inf, hc)
+        xN, vN = Xk[:m], Xk[m:]
+        term_pos = w1 * xN[0] ** 2
+        term_speed = w2 * ca.sumsqr(vN - v_star)
+        term_gap = w3 * (xN[0] - xN[m - 1]) ** 2 if mdl.has_trailing else ca.SX(0)
+        J = term_pos + term_speed + term_gap + fuel + penalty + reg
+        self.layout = lay
+        lay.n_w, lay.n_g = pos, ncon
+        self._w = ca.vertcat(*w)
+        self._p = P
+        self._g = ca.vertcat(*g)
+        self._f = J / opt.cost_scale
+        self._lbg = np.array(lbg, float)
+        self._ubg = np.array(ubg, float)
+        self.terms_function = ca.Function(
+            "ocp_terms", [self._w, P], [term_pos, term_speed, term_gap, fuel, penalty, reg],
+            ["w", "p"], ["terminal_position", "terminal_speed", "terminal_gap", "fuel_ml",
+                         "penalty", "regularisation"])
+        self.tau = np.array(tau)
+        self.step_function = mdl.integrator(opt.rollout_substeps, None)
+        self.families = fams
+
+    # --- NLP access -------------------------------------------------------------------------
+    @property
+    def nlp(self) -> dict[str, ca.SX]:
+        """``{"x", "p", "f", "g"}`` for :func:`casadi.nlpsol`."""
+        return {"x": self._w, "p": self._p, "f": self._f, "g": self._g}
+
+    @property
+    def lbg(self) -> np.ndarray:
+        return self._lbg
+
+    @property
+    def ubg(self) -> np.ndarray:
+        return self._ubg
+
+    def parameters(self, horizon_s: float, v_star_mps: float) -> np.ndarray:
+        prm = self.params
+        return np.array([horizon_s / self.options.n_intervals, v_star_mps, prm.w_position,
+                         prm.w_speed, prm.w_gap])
+
+    def bounds(self, x_init: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lbx, ubx): fixed initial state, hard CAV bounds, lead terminal window, slacks >= 0."""
+        mdl, prm, lay = self.model, self.params, self.layout
+        m = mdl.n_vehicles
+        lbx = np.full(lay.n_w, -np.inf)
+        ubx = np.full(lay.n_w, np.inf)
+        x_init = np.asarray(x_init, float).reshape(-1)
+        if x_init.size != mdl.n_states:
+            raise ValueError(f"x_init: expected {mdl.n_states} values, got {x_init.size}")
+        b0 = lay.x[0]
+        lbx[b0.start:b0.start + b0.size] = x_init
+        ubx[b0.start:b0.start + b0.size] = x_init
+        for blk in lay.u:
+            lbx[blk.start:blk.start + blk.size] = prm.a_min_mps2
+            ubx[blk.start:blk.start + blk.size] = prm.a_max_mps2
+        for blk in lay.x[1:]:
+            for i in mdl.controlled_indices:
+                lbx[blk.start + m + i] = prm.v_min_mps
+                ubx[blk.start + m + i] = prm.v_max_mps
+        bN = lay.x[-1]
+        lbx[bN.start] = -prm.x0_max_m
+        ubx[bN.start] = 0.0
+        for blks in lay.s.values():
+            for blk in blks:
+                lbx[blk.start:blk.start + blk.size] = 0.0
+        return lbx, ubx
+
+    def pack(self, traj: OcpTrajectory) -> np.ndarray:
+        lay = self.layout
+        w = np.zeros(lay.n_w)
+        for k, blk in enumerate(lay.x):
+            w[blk.start:blk.start + blk.size] = traj.states[k]
+        for k, blk in enumerate(lay.u):
+            w[blk.start:blk.start + blk.size] = traj.controls[k]
+        for fam, blks in lay.s.items():
+            for k, blk in enumerate(blks):
+                w[blk.start:blk.start + blk.size] = traj.slacks[fam][k]
+        for k, zblks in enumerate(lay.z):
+            for j, blk in enumerate(zblks):
+                if traj.inner is not None:
+                    val = traj.inner[k, j]
+                else:
+                    t = self.tau[j + 1]
+                    val = (1 - t) * traj.states[k] + t * traj.states[k + 1]
+                w[blk.start:blk.start + blk.size] = val
+        return w
+
+    def unpack(self, w: np.ndarray) -> OcpTrajectory:
+        lay = self.layout
+        w = np.asarray(w, float).reshape(-1)
+        states = np.array([blk.take(w) for blk in lay.x])
+        controls = np.array([blk.take(w) for blk in lay.u])
+        slacks = {fam: np.array([blk.take(w) for blk in blks]) for fam, blks in lay.s.items()}
+        d = self.options.collocation_degree
+        inner = np.array([[blk.take(w) for blk in zb] for zb in lay.z]).reshape(
+            len(lay.z), d - 1, self.model.n_states)
+        return OcpTrajectory(states, controls, slacks, inner)
+
+    # --- initial guess and evaluation -------------------------------------------------------
+    def rollout(self, x_init: np.ndarray, controls: np.ndarray, horizon_s: float) -> np.ndarray:
+        """Node states obtained by integrating the OCP's own interval map (N+1, n_states)."""
+        dt = horizon_s / self.options.n_intervals
+        xs = [np.asarray(x_init, float).reshape(-1)]
+        for uk in controls:
+            xs.append(np.asarray(self.step_function(xs[-1], uk, dt)[0]).reshape(-1))
+        return np.array(xs)
+
+    def initial_guess(self, x_init: np.ndarray, horizon_s: float, v_star_mps: float) -> OcpTrajectory:
+        """A dynamically consistent guess from a forward roll-out of simple feedback laws.
+
+        Lead: a constant acceleration that brings it to ``-x0_max/2`` at ``t_f`` (clipped to the
+        hard bounds, and to speeds in [v_min, v_max]). Trailing CAV: a PD law on the gap to its
+        predecessor with reference ``h_c - 2 m`` (inside the band of eq. 16).
+        """
+        mdl, prm, opt = self.model, self.params, self.options
+        N, m = opt.n_intervals, mdl.n_vehicles
+        dt = horizon_s / N
+        x = np.asarray(x_init, float).reshape(-1).copy()
+        target = -0.5 * prm.x0_max_m
+        a_lead = 2.0 * (target - x[0] - x[m] * horizon_s) / horizon_s ** 2
+        a_lead = float(np.clip(a_lead, prm.a_min_mps2, prm.a_max_mps2))
+        states, controls, inner = [x.copy()], [], []
+        gap_ref = prm.h_c_m - 2.0
+        for _ in range(N):
+            xs, vs = x[:m], x[m:]
+            u0 = a_lead
+            if vs[0] + u0 * dt > prm.v_max_mps:
+                u0 = (prm.v_max_mps - vs[0]) / dt
+            if vs[0] + u0 * dt < prm.v_min_mps:
+                u0 = (prm.v_min_mps - vs[0]) / dt
+            u = [u0]
+            if mdl.has_trailing:
+                gap = xs[m - 2] - xs[m - 1]
+                ut = 0.5 * (gap - gap_ref) + 1.0 * (vs[m - 2] - vs[m - 1])
+                vt = vs[m - 1]
+                ut = float(np.clip(ut, max(prm.a_min_mps2, (prm.v_min_mps - vt) / dt),
+                                   min(prm.a_max_mps2, (prm.v_max_mps - vt) / dt)))
+                u.append(ut)
+            u = np.clip(np.array(u), prm.a_min_mps2, prm.a_max_mps2)
+            controls.append(u)
+            inner.append([np.asarray(self.step_function(x, u, t * dt)[0]).reshape(-1)
+                          for t in self.tau[1:-1]])
+            x = np.asarray(self.step_function(x, u, dt)[0]).reshape(-1)
+            states.append(x.copy())
+        states_arr, controls_arr = np.array(states), np.array(controls)
+        viol = self.violations(states_arr)
+        slacks = {fam: np.maximum(viol[fam], 0.0) + 1e-3 for fam in self.families}
+        inner_arr = np.array(inner).reshape(N, opt.collocation_degree - 1, mdl.n_states)
+        return OcpTrajectory(states_arr, controls_arr, slacks, inner_arr)
+
+    def violations(self, states: np.ndarray) -> dict[str, np.ndarray]:
+        """Per-node (nodes 1..N) violation of each soft family, >= 0, computed from states."""
+        mdl, prm = self.model, self.params
+        m, n = mdl.n_vehicles, mdl.n_guided
+        xs, vs = mdl.split(states[1:])
+        L = prm.vehicle_length_m
+        out: dict[str, np.ndarray] = {}
+        if n:
+            gaps = xs[:, 0:n] - xs[:, 1:n + 1] - L
+            out["guided_gap"] = np.maximum(prm.d_safe_m - gaps, 0.0)
+            acc = np.array([np.asarray(mdl.accel_function(s, np.zeros(mdl.n_controls))).reshape(-1)
+                            for s in states[1:]])[:, 1:1 + n]
+            out["guided_accel"] = np.maximum.reduce([prm.a_min_mps2 - acc, acc - prm.a_max_mps2,
+                                                     np.zeros_like(acc)])
+            vg = vs[:, 1:1 + n]
+            out["guided_speed"] = np.maximum.reduce([prm.v_min_mps - vg, vg - prm.v_max_mps,
+                                                     np.zeros_like(vg)])
+        if mdl.has_trailing:
+            gt = (xs[:, m - 2] - xs[:, m - 1])[:, None]
+            out["trailing_gap_min"] = np.maximum(prm.d_safe_m + L - gt, 0.0)
+            out["trailing_gap_max"] = np.maximum(gt - prm.h_c_m, 0.0)
+        return out
+
+    def hard_violations(self, traj: OcpTrajectory, x_init: np.ndarray,
+                        horizon_s: float) -> dict[str, float]:
+        """Largest violation of each hard family, and the one-interval roll-out mismatch."""
+        mdl, prm = self.model, self.params
+        m = mdl.n_vehicles
+        u = traj.controls
+        v_cav = traj.states[1:, [m + i for i in mdl.controlled_indices]]
+        x0N = traj.states[-1, 0]
+        defect = self.rollout_defect(traj, horizon_s)
+        return {
+            "cav_accel": float(max(np.max(prm.a_min_mps2 - u, initial=0.0),
+                                   np.max(u - prm.a_max_mps2, initial=0.0))),
+            "cav_speed": float(max(np.max(prm.v_min_mps - v_cav, initial=0.0),
+                                   np.max(v_cav - prm.v_max_mps, initial=0.0))),
+            "lead_terminal": float(max(x0N - 0.0, -prm.x0_max_m - x0N, 0.0)),
+            "initial_state": float(np.max(np.abs(traj.states[0] - np.asarray(x_init).reshape(-1)))),
+            "rollout_mismatch_m": defect,
+        }
+
+    def rollout_defect(self, traj: OcpTrajectory, horizon_s: float) -> float:
+        """Largest one-interval difference between the collocation nodes and an RK4 roll-out."""
+        dt = horizon_s / self.options.n_intervals
+        worst = 0.0
+        for k, uk in enumerate(traj.controls):
+            nxt = np.asarray(self.step_function(traj.states[k], uk, dt)[0]).reshape(-1)
+            worst = max(worst, float(np.max(np.abs(nxt - traj.states[k + 1]))))
+        return worst
+
+    @cached_property
+    def n_variables(self) -> int:
+        return self.layout.n_w
+
+
+def _collocation_matrices(tau: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """C[r, j] = derivative of Lagrange basis r at tau_j; B[j] = integral of basis j on [0, 1]."""
+    d = len(tau) - 1
+    C = np.zeros((d + 1, d + 1))
+    B = np.zeros(d + 1)
+    for r in range(d + 1):
+        coeff = np.poly1d([1.0])
+        for s in range(d + 1):
+            if s != r:
+                coeff *= np.poly1d([1.0, -tau[s]]) / (tau[r] - tau[s])
+        deriv = np.polyder(coeff)
+        for j in range(d + 1):
+            C[r, j] = deriv(tau[j])
+        integ = np.polyint(coeff)
+        B[r] = integ(1.0) - integ(0.0)
+    return C, B

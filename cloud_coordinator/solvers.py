@@ -1,0 +1,150 @@
+"""NLP solver back-ends for :class:`~cloud_coordinator.ocp.PlatoonOCP`: the *solver* objects.
+
+A back-end takes an OCP (built once), an initial state, a horizon and v*, and an optional warm
+start (primal and dual vectors), and returns a :class:`SolveResult`. It never raises for a
+numerical failure: the status says so. Other solvers (fatrop, a particle swarm) can be added by
+implementing the same ``solve`` signature.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import casadi as ca
+import numpy as np
+
+from .ocp import PlatoonOCP
+
+log = logging.getLogger(__name__)
+
+SUCCESS_STATUSES = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """IPOPT settings of :class:`IpoptBackend`."""
+
+    tol: float = 1e-4
+    """IPOPT tol (on the scaled NLP: the objective is J / cost_scale)."""
+    constr_viol_tol: float = 1e-4
+    """Absolute constraint violation tolerance [m, m/s, m/s^2]."""
+    acceptable_tol: float = 1e-3
+    max_iter: int = 300
+    max_wall_time_s: float = 2.0
+    """IPOPT's own wall-clock limit [s] (the coordinator also checks its time budget)."""
+    linear_solver: str = "mumps"
+    mu_strategy: str = "adaptive"
+    warm_mu_init: float = 1e-4
+    """Initial barrier parameter of a warm-started solve."""
+    extra: dict[str, Any] = field(default_factory=dict)
+    """More IPOPT options, passed through unchanged."""
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """Raw outcome of one NLP solve.
+
+    Attributes:
+        w, lam_x, lam_g: primal solution and multipliers (for a warm start).
+        objective: NLP objective (J / cost_scale).
+        status: solver return status (IPOPT's ``return_status``, or an exception name).
+        success: status is one of :data:`SUCCESS_STATUSES`.
+        iterations: iteration count.
+        wall_time_s: wall-clock time of the solver call [s] (measured around it).
+        solver_wall_time_s: the solver's own ``t_wall_total`` [s] (NaN if unknown).
+    """
+
+    w: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+    objective: float
+    status: str
+    success: bool
+    iterations: int
+    wall_time_s: float
+    solver_wall_time_s: float
+    warm_started: bool
+
+
+class OcpSolver(Protocol):
+    def solve(self, x_init: np.ndarray, horizon_s: float, v_star_mps: float,
+              w0: np.ndarray, lam_x0: np.ndarray | None = None,
+              lam_g0: np.ndarray | None = None) -> SolveResult: ...
+
+
+class IpoptBackend:
+    """IPOPT (MUMPS, exact Hessian) on the SX-built NLP of an OCP; two nlpsol instances.
+
+    The cold instance starts from the given primal guess; the warm one (created on first use)
+    additionally takes multipliers (``warm_start_init_point``) and a small initial barrier.
+    """
+
+    def __init__(self, ocp: PlatoonOCP, options: SolverOptions | None = None) -> None:
+        self.ocp = ocp
+        self.options = options or SolverOptions()
+        t0 = time.perf_counter()
+        self._cold = self._make(warm=False)
+        self._warm: ca.Function | None = None
+        self.build_time_s = time.perf_counter() - t0
+        log.debug("built IPOPT solver for n=%d trailing=%s in %.2f s", ocp.model.n_guided,
+                  ocp.model.has_trailing, self.build_time_s)
+
+    def _make(self, warm: bool) -> ca.Function:
+        o = self.options
+        ipopt = {
+            "print_level": 0, "sb": "yes", "tol": o.tol, "acceptable_tol": o.acceptable_tol,
+            "acceptable_iter": 5, "max_iter": o.max_iter, "constr_viol_tol": o.constr_viol_tol,
+            "acceptable_constr_viol_tol": 10 * o.constr_viol_tol,
+            # MUMPS: its automatic scaling and the default pivot tolerance cost more than they
+            # help on these KKT systems (measured: 3-5x faster per iteration without them);
+            # AMD ordering (0) was the fastest of MUMPS' orderings here
+            "mumps_scaling": 0, "mumps_pivtol": 1e-8, "mumps_pivot_order": 0, "max_wall_time": o.max_wall_time_s,
+            "linear_solver": o.linear_solver, "mu_strategy": o.mu_strategy,
+            "fixed_variable_treatment": "make_parameter",
+        }
+        if warm:
+            ipopt.update({"warm_start_init_point": "yes", "mu_init": o.warm_mu_init,
+                          "warm_start_bound_push": 1e-6, "warm_start_slack_bound_push": 1e-6,
+                          "warm_start_mult_bound_push": 1e-6})
+        ipopt.update(o.extra)
+        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+        return ca.nlpsol("platoon_ipopt_warm" if warm else "platoon_ipopt", "ipopt", self.ocp.nlp,
+                         opts)
+
+    def solve(self, x_init: np.ndarray, horizon_s: float, v_star_mps: float,
+              w0: np.ndarray, lam_x0: np.ndarray | None = None,
+              lam_g0: np.ndarray | None = None) -> SolveResult:
+        ocp = self.ocp
+        lbx, ubx = ocp.bounds(x_init)
+        p = ocp.parameters(horizon_s, v_star_mps)
+        w0 = np.clip(np.asarray(w0, float), lbx, ubx)
+        warm = lam_x0 is not None and lam_g0 is not None
+        args = dict(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=ocp.lbg, ubg=ocp.ubg)
+        if warm:
+            if self._warm is None:
+                self._warm = self._make(warm=True)
+            solver = self._warm
+            args.update(lam_x0=lam_x0, lam_g0=lam_g0)
+        else:
+            solver = self._cold
+        t0 = time.perf_counter()
+        try:
+            sol = solver(**args)
+            stats = solver.stats()
+            status = str(stats.get("return_status", "unknown"))
+            iters = int(stats.get("iter_count", -1))
+            t_solver = float(stats.get("t_wall_total", np.nan))
+            w = np.asarray(sol["x"]).reshape(-1)
+            lam_x = np.asarray(sol["lam_x"]).reshape(-1)
+            lam_g = np.asarray(sol["lam_g"]).reshape(-1)
+            f = float(sol["f"])
+        except Exception as exc:  # noqa: BLE001 - a solver crash becomes a status
+            log.warning("IPOPT raised %s: %s", type(exc).__name__, exc)
+            status, iters, t_solver = f"exception:{type(exc).__name__}", -1, np.nan
+            w, lam_x, lam_g, f = w0, np.zeros_like(w0), np.zeros(ocp.layout.n_g), np.nan
+        wall = time.perf_counter() - t0
+        ok = status in SUCCESS_STATUSES and bool(np.all(np.isfinite(w)))
+        return SolveResult(w, lam_x, lam_g, f, status, ok, iters, wall, t_solver, warm)

@@ -1,0 +1,130 @@
+"""Signal timing and the terminal time t_f of eq. 21-22.
+
+Times are absolute simulation seconds. A :class:`SignalWindow` gives the start of the *next*
+green and the start of the *next* red of the platoon's signal group, as seen at ``t_now``:
+
+* ``next_red_start_s < next_green_start_s``: the light is green now (until the red);
+* ``next_green_start_s < next_red_start_s``: the light is red (or amber) now; the coming green
+  lasts from ``next_green_start_s`` to ``next_red_start_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from .params import Params
+
+
+class TerminalTimeError(ValueError):
+    """The terminal time cannot be determined from the given inputs (message names the field)."""
+
+
+@dataclass(frozen=True)
+class SignalWindow:
+    """Signal timing of one signal group (absolute seconds).
+
+    Attributes:
+        next_green_start_s: start of the next green phase [s] (after ``t_now``).
+        next_red_start_s: start of the next red phase [s] (after ``t_now``).
+        cycle_s: cycle length [s]; needed only when the platoon must wait a whole cycle.
+    """
+
+    next_green_start_s: float
+    next_red_start_s: float
+    cycle_s: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("next_green_start_s", "next_red_start_s"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise TerminalTimeError(f"SignalWindow.{name}: must be a finite number, got {value!r}")
+        if self.next_green_start_s == self.next_red_start_s:
+            raise TerminalTimeError("SignalWindow.next_red_start_s: must differ from next_green_start_s")
+        if self.cycle_s is not None and (not math.isfinite(self.cycle_s) or self.cycle_s <= 0):
+            raise TerminalTimeError(f"SignalWindow.cycle_s: must be finite and > 0, got {self.cycle_s!r}")
+        if self.cycle_s is not None:
+            span = abs(self.next_red_start_s - self.next_green_start_s)
+            if span >= self.cycle_s:
+                raise TerminalTimeError(
+                    f"SignalWindow.cycle_s: {self.cycle_s} must exceed the green/red gap {span}")
+
+    def green_now(self) -> bool:
+        return self.next_red_start_s < self.next_green_start_s
+
+
+class TerminalTime(NamedTuple):
+    """Result of :func:`terminal_time`."""
+
+    t_f_s: float
+    """Terminal time t_f [s, absolute]: the lead reaches the stop line."""
+    v_target_mps: float
+    """Target (average) speed D / (t_f - t) [m/s] = v_high of eq. 22."""
+    v_low_mps: float
+    """Lower end of the feasible speed window [m/s]."""
+    green_start_s: float
+    """Start of the green window used [s]."""
+    red_start_s: float
+    """End of the green window used (start of the following red) [s]."""
+    cycles_waited: int
+    """Index of the green window used: 0 = the current green (green now) or the coming green
+    (red now); 1 = the one after it; ..."""
+
+
+def terminal_time(distance_m: float, t_now_s: float, signal: SignalWindow, v_star_mps: float,
+                  params: Params, max_cycles: int = 3) -> TerminalTime:
+    """t_f of eq. 22: the earliest arrival inside a green window at a speed within the window.
+
+    ``[v_low, v_high] = [D/(r - t), D/(g - t)] ∩ [v_min, (v_max + v*)/2]``, ``v_target = v_high``
+    and ``t_f = t + D / v_target``. Cases:
+
+    * green now: the current green is the window with ``g = t`` (any speed up to the cap
+      arrives inside it, so ``D/(g-t)`` is +inf); ``v_target`` is the cap if
+      ``D/(r-t) <= cap``.
+    * red now: the coming green ``[g, r]``.
+    * empty window (the platoon cannot reach the line before the red even at the cap): the next
+      green, one cycle later (needs ``signal.cycle_s``), up to ``max_cycles`` cycles.
+
+    Raises :class:`TerminalTimeError` for a non-positive distance, a missing cycle length when
+    one is needed, or no window within ``max_cycles``.
+    """
+    if not math.isfinite(distance_m) or distance_m <= 0:
+        raise TerminalTimeError(f"distance_m: must be finite and > 0 (lead before the stop line), got {distance_m!r}")
+    if not math.isfinite(t_now_s):
+        raise TerminalTimeError(f"t_now_s: must be finite, got {t_now_s!r}")
+    if not math.isfinite(v_star_mps) or v_star_mps <= 0:
+        raise TerminalTimeError(f"v_star_mps: must be finite and > 0, got {v_star_mps!r}")
+    v_cap = min(params.v_max_mps, 0.5 * (params.v_max_mps + v_star_mps))
+    v_min = params.v_min_mps
+    if signal.green_now():
+        windows = [(t_now_s, signal.next_red_start_s)]
+        first_full_green = signal.next_green_start_s
+        green_len = None if signal.cycle_s is None else signal.cycle_s - (
+            signal.next_green_start_s - signal.next_red_start_s)
+    else:
+        windows = []
+        first_full_green = signal.next_green_start_s
+        green_len = signal.next_red_start_s - signal.next_green_start_s
+    # the green windows to try, in time order
+    for c in range(max_cycles + 1):
+        g = first_full_green + (c * signal.cycle_s if signal.cycle_s is not None else 0.0)
+        if c > 0 and signal.cycle_s is None:
+            break
+        if green_len is None:
+            break
+        windows.append((g, g + green_len))
+    tried_next = False
+    for idx, (g, r) in enumerate(windows):
+        if r <= t_now_s:
+            continue
+        v_low = max(distance_m / (r - t_now_s), v_min)
+        v_high = v_cap if g <= t_now_s else min(distance_m / (g - t_now_s), v_cap)
+        if v_low <= v_high and v_high > 0:
+            return TerminalTime(t_now_s + distance_m / v_high, v_high, v_low, g, r, idx)
+        tried_next = True
+    if signal.cycle_s is None and (tried_next or not windows):
+        raise TerminalTimeError(
+            "signal.cycle_s: the coming green window is unreachable and the cycle length is "
+            "unknown, so the next window cannot be computed")
+    raise TerminalTimeError(f"max_cycles: no reachable green window within {max_cycles} cycles")
