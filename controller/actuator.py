@@ -52,18 +52,22 @@ class Actuator:
         self._pending: dict[str, tuple[float, str]] = {}     # vid -> (commanded, source)
         self._moded: set[str] = set()
         self._snapshot: Snapshot | None = None
+        self.last_overridden: set[str] = set()
+        """Vehicles whose command of the previous step SUMO overrode (as of the last :meth:`bind`)."""
 
     def bind(self, snapshot: Snapshot) -> None:
         """Resolve the previous step's commands against ``snapshot`` and make it current."""
         vehicles = snapshot.vehicles
         tol = self.tol_mps
         prev = self._snapshot.vehicles if self._snapshot is not None else {}
+        overridden_now: set[str] = set()
         for vid, (commanded, source) in self._pending.items():
             v = vehicles.get(vid)
             if v is None:
                 continue
             overridden = abs(v.speed_mps - commanded) > tol
             if overridden:
+                overridden_now.add(vid)
                 self.overrides[source] += 1
                 self.overrides_by_vehicle[vid] += 1
             if self.trace_enabled:
@@ -71,6 +75,7 @@ class Actuator:
                 self.trace.append(CommandOutcome(snapshot.time_s, vid, source, before,
                                                  commanded, v.speed_mps, v.accel_mps2, overridden))
         self._pending = {}
+        self.last_overridden = overridden_now
         for vid in snapshot.arrived:
             self._moded.discard(vid)
         self._snapshot = snapshot

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, ClassVar, Mapping
 
 from cloud_coordinator.params import Params
@@ -32,7 +33,7 @@ from .errors import ConfigError
 
 if TYPE_CHECKING:
     from .actuator import Actuator
-    from .signal import LinkTiming
+    from .signal import LinkTiming, SignalInfo
     from .snapshot import Snapshot, ZoneLayout
 
 __all__ = ["Method", "MethodContext", "NoneMethod", "register_method", "get_method", "available_methods",
@@ -52,6 +53,8 @@ class MethodContext:
     step_length_s: float
     signal_timing: Callable[[str], "LinkTiming | None"]
     """vehicle id -> timing of its link at the controlled traffic light (None if none ahead)."""
+    signal_windows: Callable[[str], "SignalInfo | None"] = lambda vid: None
+    """vehicle id -> the coming green windows of its link at the controlled traffic light."""
 
 
 class Method:
@@ -73,6 +76,14 @@ class Method:
     def known_options(cls) -> tuple[str, ...]:
         """Option names the method accepts (``method_options`` of the run configuration)."""
         return ()
+
+    def prepare_demand(self, demand: Path, work_dir: Path) -> Path:
+        """Called once before SUMO starts: the route file to run (default: ``demand`` unchanged).
+
+        A method that needs something of the vehicles at insertion (a SUMO device, say) writes a
+        modified copy into ``work_dir`` and returns its path.
+        """
+        return demand
 
     def on_start(self, context: MethodContext) -> None:
         """Called once before the first step."""
@@ -120,3 +131,7 @@ class NoneMethod(Method):
     """No control: CAVs drive with SUMO's car-following model (HDVs with BLOV on the approaches)."""
 
     name = "none"
+
+
+# the closed-loop methods register themselves on import (kept last: they subclass Method)
+from . import platoon_control as _platoon_control  # noqa: E402,F401

@@ -30,7 +30,7 @@ from .actuator import Actuator
 from .blov import BLOV_SOURCE, BlovDriver
 from .methods import Method, MethodContext, create_method
 from .recorder import Recorder
-from .signal import vehicle_link_timing
+from .signal import vehicle_green_windows, vehicle_link_timing
 from .snapshot import Snapshot, SnapshotReader, ZoneLayout
 
 __all__ = ["ControllerListener", "SUMO_DEFAULT_LANE_CHANGE_MODE"]
@@ -99,7 +99,8 @@ class ControllerListener(traci.StepListener):
                                      self._idle_speed)
         tls = self.layout.tls_id
         context = MethodContext(self.params, self.layout, self.reader.step_length_s,
-                                lambda vid: vehicle_link_timing(self.sim, vid, tls))
+                                lambda vid: vehicle_link_timing(self.sim, vid, tls),
+                                lambda vid: vehicle_green_windows(self.sim, vid, tls))
         self.method.on_start(context)
         self._started = True
 

@@ -9,6 +9,7 @@ is renamed into place only when the run completed; a failed run leaves no folder
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import math
@@ -25,6 +26,7 @@ from typing import Any, Iterator
 
 from .config import RunConfig
 from .errors import ControllerError, InputError, OutputError, SimulationError
+from .methods import create_method
 
 __all__ = ["RunSpec", "RunResult", "PreparedScenario", "run_name", "execute_run", "run_one",
            "prepare_scenario", "validate_demand", "read_net_summary", "sumo_binary"]
@@ -322,7 +324,7 @@ def _redirected_output(path: Path, enabled: bool) -> Iterator[None]:
 
 
 def _simulate(config: RunConfig, prep: PreparedScenario, cmd: list[str], work_dir: Path,
-              trace: bool) -> dict[str, Any]:
+              trace: bool, method: Any = None) -> dict[str, Any]:
     if config.gui or config.use_traci:
         import traci as sim
     else:
@@ -335,7 +337,8 @@ def _simulate(config: RunConfig, prep: PreparedScenario, cmd: list[str], work_di
                               ) from None
     try:
         listener = ControllerListener(
-            sim, ZoneLayout_from(prep), config.method, config.params, method_options=config.method_options,
+            sim, ZoneLayout_from(prep), method if method is not None else config.method, config.params,
+            method_options=config.method_options,
             blov=config.blov, neighbour_range_m=config.neighbour_range_m,
             override_tol_mps=config.override_tol_mps, idle_speed_mps=config.idle_speed_mps, trace=trace,
             cz_lane_change_mode=config.cz_lane_change_mode)
@@ -411,8 +414,12 @@ def run_one(spec: RunSpec) -> Path:
     try:
         with _redirected_output(work_dir / "sumo.console.log", spec.quiet):
             prep = prepare_scenario(config, work_dir)
+            method = create_method(config.method, config.params, config.method_options)
+            demand = Path(method.prepare_demand(prep.demand_file, work_dir))
+            if demand != prep.demand_file:
+                prep = dataclasses.replace(prep, demand_file=demand)
             cmd = sumo_command(config, prep, work_dir)
-            result = _simulate(config, prep, cmd, work_dir, spec.trace)
+            result = _simulate(config, prep, cmd, work_dir, spec.trace, method)
         wall = time.perf_counter() - t0
         listener = result["listener"]
         stats = parse_statistics(work_dir / "statistics.xml")

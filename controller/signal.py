@@ -15,7 +15,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-__all__ = ["LinkTiming", "walk_link_timing", "link_timing", "vehicle_link_timing", "GREEN_STATES"]
+__all__ = ["LinkTiming", "walk_link_timing", "link_timing", "vehicle_link_timing", "GREEN_STATES",
+           "SignalInfo", "walk_green_windows", "link_green_windows", "vehicle_green_windows"]
 
 GREEN_STATES = frozenset("Gg")
 
@@ -106,4 +107,73 @@ def vehicle_link_timing(sim: Any, vehicle_id: str, tls_id: str | None = None) ->
     for tls, index, _dist, _state in sim.vehicle.getNextTLS(vehicle_id):
         if tls_id is None or tls == tls_id:
             return link_timing(sim, tls, int(index))
+    return None
+
+
+@dataclass(frozen=True)
+class SignalInfo:
+    """The coming green windows of one link, absolute simulation times [s]."""
+
+    tls_id: str
+    link_index: int
+    now_s: float
+    windows: tuple[tuple[float, float], ...]
+    """(green start, red start) of the current green (start = now) and the following ones."""
+    cycle_s: float
+    """Sum of the program's phase durations [s] (the cycle of a fixed-time program)."""
+
+
+def walk_green_windows(phases: Sequence[tuple[float, str]], current_phase: int, next_switch_s: float,
+                       now_s: float, link_index: int, count: int = 3) -> list[tuple[float, float]]:
+    """The next ``count`` green windows ``(start, end)`` of a link, walking the cyclic program.
+
+    A window that is green at ``now_s`` starts at ``now_s``. Pure: the same inputs as
+    :func:`walk_link_timing`.
+    """
+    if not phases:
+        raise ValueError("walk_green_windows: empty phase list")
+    n = len(phases)
+    if not 0 <= current_phase < n:
+        raise ValueError(f"walk_green_windows: current_phase {current_phase} outside 0..{n - 1}")
+    for _, state in phases:
+        if not 0 <= link_index < len(state):
+            raise ValueError(f"walk_green_windows: link_index {link_index} outside the state {state!r}")
+    windows: list[tuple[float, float]] = []
+    k = current_phase
+    green = phases[k][1][link_index] in GREEN_STATES
+    start = now_s if green else math.nan
+    t = next_switch_s
+    for _ in range((count + 2) * n):
+        k = (k + 1) % n
+        g = phases[k][1][link_index] in GREEN_STATES
+        if g and not green:
+            start = t
+        elif green and not g:
+            windows.append((float(start), float(t)))
+            if len(windows) >= count:
+                break
+        green = g
+        t += float(phases[k][0])
+    return windows
+
+
+def link_green_windows(sim: Any, tls_id: str, link_index: int, count: int = 3) -> SignalInfo:
+    """:class:`SignalInfo` of ``link_index`` of ``tls_id`` in the running simulation ``sim``."""
+    tl = sim.trafficlight
+    program = tl.getProgram(tls_id)
+    logics = tl.getAllProgramLogics(tls_id)
+    logic = next((lg for lg in logics if lg.programID == program), logics[0])
+    phases = [(float(p.duration), p.state) for p in logic.phases]
+    now = float(sim.simulation.getTime())
+    windows = walk_green_windows(phases, int(tl.getPhase(tls_id)), float(tl.getNextSwitch(tls_id)), now,
+                                 link_index, count)
+    return SignalInfo(tls_id, link_index, now, tuple(windows), float(sum(d for d, _ in phases)))
+
+
+def vehicle_green_windows(sim: Any, vehicle_id: str, tls_id: str | None = None,
+                          count: int = 3) -> SignalInfo | None:
+    """:class:`SignalInfo` of the vehicle's link at its next traffic light (``tls_id`` if given)."""
+    for tls, index, _dist, _state in sim.vehicle.getNextTLS(vehicle_id):
+        if tls_id is None or tls == tls_id:
+            return link_green_windows(sim, tls, int(index), count)
     return None

@@ -256,9 +256,14 @@ def platoon_demand(
     cz_length_m: float = 300.0,
     oz_length_m: float = 500.0,
     overwrite: bool = True,
+    lead_offset_m: float = 0.0,
 ) -> Path:
     """Write the paper's mixed platoons: ``cycles`` platoons of ``size`` vehicles (lead and trailing CAV
     included) per approach, one every ``cycle_s`` (default: the signal cycle) from ``begin_s``.
+
+    The lead's front bumper departs 1 m upstream of the OZ start, moved ``lead_offset_m`` downstream
+    (e.g. ``oz_length_m`` puts it 1 m before the CZ: the platoon then enters the CZ in its random
+    initial state, the paper's t_0); the offset must keep the lead on its departure lane.
 
     Vehicle ids ``p<k>_<approach>_<ii>``: k = platoon number from 0, approach = the edge's label (``N`` for
     ``N2C``), ii = position in the platoon from 0 (the lead CAV) to size-1 (the trailing CAV).
@@ -292,7 +297,10 @@ def platoon_demand(
                 high = max(HEADWAY_RANGE_M[1], low)
                 headways.append(low + rng.random() * (high - low))
             length = sum(headways)
-            lead_pos = app.oz_start_pos_m - SAFETY_MARGIN_M
+            lead_pos = app.oz_start_pos_m - SAFETY_MARGIN_M + float(lead_offset_m)
+            if lead_offset_m and not 0 <= lead_pos <= app.depart_lane_length_m:
+                raise ScenarioError(f"{source}: field 'lead_offset_m' ({lead_offset_m!r}) puts the lead off lane "
+                                    f"{app.depart_lane} ({app.depart_lane_length_m:.1f} m)")
             last_len = TYPES[kinds[-1]].length_m
             if lead_pos - length < last_len:
                 needed = length + last_len
@@ -549,6 +557,9 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--size", type=int, default=12, help="vehicles per platoon incl. lead and trailing CAV")
     pl.add_argument("--cycles", type=int, default=10, help="platoons per approach")
     pl.add_argument("--cycle", type=float, help="s between platoons (default: the signal cycle)")
+    pl.add_argument("--lead-offset", type=float, default=0.0,
+                    help="m downstream of the OZ start for the lead's departure (default 0; the OZ length "
+                         "starts platoons at the CZ entry)")
     fl = sub.add_parser("flows", help="steady flows per approach")
     common(fl)
     fl.add_argument("--veh-per-hour", type=float, default=500.0, help="per approach")
@@ -576,6 +587,7 @@ def main(argv: list[str] | None = None) -> int:
                           cz_length_m=args.cz_length, oz_length_m=args.oz_length, overwrite=args.overwrite)
             if args.command == "platoons":
                 out = platoon_demand(args.net, args.out, size=args.size, cycles=args.cycles, cycle_s=args.cycle,
+                                     lead_offset_m=args.lead_offset,
                                      **common)
             else:
                 out = flow_demand(args.net, args.out, veh_per_hour=args.veh_per_hour, end_s=args.end,

@@ -1,0 +1,526 @@
+"""Closed-loop platoon control in SUMO: the methods ``1+n+1``, ``1+n`` and ``glosa``.
+
+``1+n+1`` and ``1+n`` (:class:`PlatoonMethod`) plug the :class:`cloud_coordinator.Coordinator`
+into the per-step controller:
+
+1. **Formation.** When a CAV that leads no platoon is in a CZ (normally the step it crosses from
+   the OZ into the CZ, the paper's t_0), the platoon behind it is formed from the live snapshot
+   with :func:`cloud_coordinator.form_platoons` (``1+n+1``: lead CAV, guided vehicles, trailing
+   CAV = the next CAV behind; ``1+n``: lead CAV and the vehicles up to the next CAV). Vehicles
+   already in another active platoon are not taken. At most one new platoon per approach and step.
+2. **Signal.** The green windows of the lead's link are read from the traffic light's program
+   (:func:`controller.signal.link_green_windows`, not a hard-coded cycle).
+3. **Platoon ahead.** The lead must not reach the stop line before the vehicle ahead of it has
+   crossed plus one equilibrium headway time d*/v*: the vehicle ahead's arrival is taken from the
+   predicted trajectory of its own platoon's plan when it has one (lead, guided or trailing), from
+   its speed otherwise; the green window handed to eq. 22 starts no earlier than that.
+4. **Plan** (eq. 8-22, :meth:`Coordinator.plan`), then each simulation step the controlled CAVs get
+   ``setSpeed(plan speed at the end of the next step)`` with SUMO's checks on (speedMode 31); each
+   step where SUMO overrode the command is counted by the actuator under the method's name.
+   Guided CAVs (not platoon ends) are driven by BLOV like the HDVs, as the paper treats them.
+5. **Re-planning.** ``replan_period_s`` = None: one plan per platoon (the paper's); a number: a
+   receding horizon, re-planning from the measured state every period with a warm start (the
+   platoon is re-formed from the snapshot; the warm start is used when its members are unchanged).
+   Either way a platoon whose lead is still before the stop line more than ``missed_window_s``
+   after its t_f is re-planned for the next window.
+6. **End.** The plan ends when the lead leaves the CZ (crosses into the junction, or leaves the
+   approach): lead and trailing CAV go back to SUMO's car-following model. A trailing CAV that
+   disappears turns the platoon into a ``1+n`` one (the lead keeps its plan); a lead that
+   disappears ends the platoon. By default the members of an ended platoon do not lead a new
+   one (one plan per platoon, as in the paper); ``members_lead_again`` lets a released CAV still
+   in the CZ lead the vehicles behind it.
+
+**Safe fallback.** A plan flagged ``fallback`` by the coordinator (solver failure, infeasible
+result, time budget) is not followed: its CAVs are handed to SUMO's own car-following model,
+which obeys the signal and keeps safe gaps, the event is counted, and planning is retried after
+``retry_period_s`` while the lead is still far enough from the stop line.
+
+``glosa`` (:class:`GlosaMethod`) equips the CAVs with SUMO's built-in GLOSA device
+(``has.glosa.device`` on the CAV vTypes) and otherwise leaves them to SUMO: the baseline a SUMO
+user would reach for.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import statistics
+import xml.etree.ElementTree as ET
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar, Mapping
+
+import numpy as np
+
+from cloud_coordinator import Coordinator, SignalWindow, form_platoons
+from cloud_coordinator.coordinator import CoordinatorOptions, Plan
+from cloud_coordinator.ocp import OcpOptions
+from cloud_coordinator.solvers import SolverOptions
+from cloud_coordinator.platoon import VehicleState as PlanVehicle
+
+from .blov import blov_speed_commands
+from .errors import ConfigError
+from .methods import Method, register_method
+from .snapshot import CAV, CZ, KIND_PARAM, MZ
+
+if TYPE_CHECKING:
+    from .actuator import Actuator
+    from .snapshot import Snapshot, VehicleState
+
+__all__ = ["PlatoonMethod", "OnePlusNPlusOne", "OnePlusN", "GlosaMethod", "PlatoonRecord"]
+
+log = logging.getLogger(__name__)
+
+#: actuator source tag of BLOV commands for guided CAVs
+GUIDED_CAV_SOURCE = "blov_guided_cav"
+
+
+@dataclass
+class PlatoonRecord:
+    """One platoon's plan and outcome (a row of ``method_metrics.platoons`` in metrics.json)."""
+
+    lead_id: str
+    trailing_id: str | None
+    guided_ids: list[str]
+    structure: str
+    approach: str
+    formed_s: float
+    lead_distance_m: float
+    """Lead's distance to the stop line when the platoon formed [m]."""
+    lead_speed_mps: float
+    t_f_s: float
+    """Planned arrival of the lead at the stop line (last plan) [s]."""
+    window_start_s: float
+    """Start of the green window of the last plan (after the platoon-ahead guard) [s]."""
+    window_end_s: float
+    v_star_mps: float
+    plans: int = 0
+    fallbacks: int = 0
+    fallback_reasons: list[str] = field(default_factory=list)
+    solve_ms: list[float] = field(default_factory=list)
+    iterations: list[int] = field(default_factory=list)
+    max_soft_violation: float = 0.0
+    lead_cross_s: float | None = None
+    """When the lead actually crossed the stop line (entered the junction) [s]."""
+    end_reason: str = ""
+    plan_speed_error_mps: list[float] = field(default_factory=list)
+    """|SUMO speed - planned speed| of the controlled CAVs at every step their command was not
+    overridden (summarised at the end)."""
+
+    @property
+    def arrived_in_window(self) -> bool | None:
+        if self.lead_cross_s is None:
+            return None
+        return self.window_start_s - 0.5 <= self.lead_cross_s <= self.window_end_s + 1e-6
+
+
+@dataclass
+class _Active:
+    record: PlatoonRecord
+    plan: Plan
+    lead_id: str
+    trailing_id: str | None
+    guided_ids: tuple[str, ...]
+    approach: str
+    following: bool
+    """True while the CAVs follow ``plan``; False after a fallback (released to SUMO)."""
+    next_replan_s: float
+    next_retry_s: float = math.inf
+
+
+def _window_for(windows: list[tuple[float, float]], earliest_s: float) -> tuple[float, float, int]:
+    """The first green window ending after ``earliest_s``, its start moved to ``earliest_s``."""
+    for k, (g, r) in enumerate(windows):
+        if r > earliest_s:
+            return max(g, earliest_s), r, k
+    g, r = windows[-1]
+    return max(g, earliest_s), max(r, earliest_s + 1.0), len(windows) - 1
+
+
+def _arrival_from_plan(plan: Plan, vehicle_id: str) -> float | None:
+    """Predicted time [s] at which ``vehicle_id`` of ``plan`` reaches the stop line (x = 0)."""
+    if vehicle_id == plan.lead_id:
+        x, v = plan.lead_position, plan.lead_speed
+    elif plan.trailing_id is not None and vehicle_id == plan.trailing_id:
+        x, v = plan.trailing_position, plan.trailing_speed
+    elif vehicle_id in plan.guided_ids:
+        j = plan.guided_ids.index(vehicle_id)
+        x, v = plan.guided_positions[:, j], plan.guided_speeds[:, j]
+    else:
+        return None
+    t = plan.t_grid
+    idx = np.nonzero(x >= 0.0)[0]
+    if idx.size:
+        k = int(idx[0])
+        if k == 0:
+            return float(t[0])
+        frac = (0.0 - x[k - 1]) / max(x[k] - x[k - 1], 1e-9)
+        return float(t[k - 1] + frac * (t[k] - t[k - 1]))
+    v_end = max(float(v[-1]), 0.5)
+    return float(t[-1] + (-float(x[-1])) / v_end)
+
+
+class PlatoonMethod(Method):
+    """Base of the ``1+n+1`` and ``1+n`` closed-loop methods (see the module docstring)."""
+
+    coordinator_method: ClassVar[str] = "1+n+1"
+    control_period_s = None
+
+    DEFAULTS: ClassVar[dict[str, Any]] = {
+        "replan_period_s": None,
+        "max_guided": 20,
+        "min_guided": 0,
+        "max_gap_m": 100.0,
+        "time_budget_s": 10.0,
+        "n_intervals": None,
+        "retry_period_s": 2.0,
+        "max_retries": 3,
+        "min_plan_distance_m": 30.0,
+        "missed_window_s": 2.0,
+        "ahead_gap_time_s": None,
+        "members_lead_again": False,
+    }
+
+    @classmethod
+    def known_options(cls) -> tuple[str, ...]:
+        return tuple(cls.DEFAULTS)
+
+    def __init__(self, params, options: Mapping[str, Any] | None = None) -> None:
+        super().__init__(params, options)
+        opts = {**self.DEFAULTS, **self.options}
+        self.opts = opts
+        rp = opts["replan_period_s"]
+        if rp is not None and (not isinstance(rp, (int, float)) or not math.isfinite(rp) or rp <= 0):
+            raise ConfigError(f"method {self.name!r}: option 'replan_period_s' must be > 0 or null, got {rp!r}")
+        for key in ("max_gap_m", "time_budget_s", "retry_period_s", "min_plan_distance_m",
+                    "missed_window_s"):
+            val = opts[key]
+            if not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
+                raise ConfigError(f"method {self.name!r}: option {key!r} must be a number > 0, got {val!r}")
+        for key in ("max_guided", "min_guided", "max_retries"):
+            if not isinstance(opts[key], int) or opts[key] < 0:
+                raise ConfigError(f"method {self.name!r}: option {key!r} must be an integer >= 0, "
+                                  f"got {opts[key]!r}")
+        ocp = OcpOptions() if opts["n_intervals"] is None else OcpOptions(n_intervals=int(opts["n_intervals"]))
+        budget = float(opts["time_budget_s"])
+        self.coordinator = Coordinator(params, self.coordinator_method,
+                                       CoordinatorOptions(ocp=ocp, solver=SolverOptions(max_wall_time_s=budget),
+                                                          time_budget_s=budget))
+        gap_time = opts["ahead_gap_time_s"]
+        self.ahead_gap_time_s = (self.coordinator.d_star / self.coordinator.v_star
+                                 if gap_time is None else float(gap_time))
+        self.active: dict[str, _Active] = {}          # lead id -> platoon
+        self.member_of: dict[str, str] = {}           # vehicle id -> lead id of its platoon
+        self.led: set[str] = set()                    # CAVs that have led a platoon to its end
+        self.records: list[PlatoonRecord] = []
+        self.counts = {"platoons_formed": 0, "plans": 0, "replans": 0, "fallbacks": 0,
+                       "missed_window_replans": 0, "trailing_lost": 0, "lead_lost": 0,
+                       "members_left": 0}
+        self.fallback_reasons: dict[str, int] = {}
+        self._blov_params = params
+        self._commanded: dict[str, tuple[_Active, Plan]] = {}
+
+    # --- helpers ------------------------------------------------------------------------------
+    def _plan_vehicle(self, v: "VehicleState") -> PlanVehicle:
+        return PlanVehicle(v.id, v.kind, -float(v.dist_to_stop_m), max(0.0, float(v.speed_mps)),
+                           float(v.accel_mps2))
+
+    def _vehicle_ahead_arrival(self, snap: "Snapshot", lead: "VehicleState") -> float | None:
+        """Predicted stop-line arrival [s] of the vehicle directly ahead of the lead, if any."""
+        ahead = None
+        for v in snap.approach_vehicles(lead.approach):
+            if v.dist_to_stop_m < lead.dist_to_stop_m - 1e-6:
+                ahead = v          # sorted nearest first: keep the last one before the lead
+            else:
+                break
+        if ahead is None:
+            return None
+        owner = self.member_of.get(ahead.id)
+        if owner is not None and owner in self.active and self.active[owner].following:
+            t = _arrival_from_plan(self.active[owner].plan, ahead.id)
+            if t is not None:
+                return t
+        # a free vehicle: at its speed, but no slower than v* and not before the next green
+        info = self.context.signal_windows(ahead.id) if self.context is not None else None
+        first_green = info.windows[0][0] if info is not None and info.windows else snap.time_s
+        return max(snap.time_s + ahead.dist_to_stop_m / max(ahead.speed_mps, self.coordinator.v_star),
+                   first_green)
+
+    def _form(self, snap: "Snapshot", lead: "VehicleState") -> tuple[Any, list[str]] | None:
+        lane = [v for v in snap.approach_vehicles(lead.approach)
+                if v.dist_to_stop_m >= lead.dist_to_stop_m - 1e-6]
+        lane = [v for v in lane if v.id == lead.id or v.id not in self.member_of]
+        if not lane or lane[0].id != lead.id:
+            return None
+        psnaps = form_platoons([self._plan_vehicle(v) for v in lane], self.coordinator_method,
+                               max_guided=int(self.opts["max_guided"]),
+                               min_guided=int(self.opts["min_guided"]),
+                               max_gap_m=float(self.opts["max_gap_m"]))
+        if not psnaps or psnaps[0].lead.vehicle_id != lead.id:
+            return None
+        return psnaps[0], [v.id for v in lane]
+
+    def _signal_window(self, snap: "Snapshot", lead: "VehicleState") -> tuple[SignalWindow, float, float] | None:
+        info = self.context.signal_windows(lead.id) if self.context is not None else None
+        if info is None or not info.windows:
+            return None
+        earliest = snap.time_s
+        ahead = self._vehicle_ahead_arrival(snap, lead)
+        if ahead is not None:
+            earliest = max(earliest, ahead + self.ahead_gap_time_s)
+        g, r, _k = _window_for(list(info.windows), earliest)
+        now = snap.time_s
+        if g <= now + 1e-9:
+            # green now: SignalWindow wants the red start first and the next green after it
+            nxt = [w for w in info.windows if w[0] > r]
+            next_green = nxt[0][0] if nxt else r + (info.cycle_s or 60.0) / 2
+            window = SignalWindow(next_green, r, info.cycle_s)
+        else:
+            window = SignalWindow(g, r, info.cycle_s)
+        return window, g, r
+
+    def _plan(self, snap: "Snapshot", lead: "VehicleState", previous: _Active | None) -> bool:
+        formed = self._form(snap, lead)
+        if formed is None:
+            return False
+        psnap, _ = formed
+        sig = self._signal_window(snap, lead)
+        if sig is None:
+            return False
+        window, g, r = sig
+        warm = previous.plan.warm_start if previous is not None and previous.following else None
+        plan = self.coordinator.plan(psnap, window, snap.time_s, warm_start=warm)
+        self.counts["plans"] += 1
+        d = plan.diagnostics
+        ids = psnap.vehicle_ids
+        trailing = psnap.trailing.vehicle_id if (psnap.trailing is not None and plan.trailing_id) else None
+        guided = tuple(v.vehicle_id for v in psnap.guided)
+        if previous is None:
+            rec = PlatoonRecord(lead.id, trailing, list(guided), plan.method if trailing else "1+n",
+                                lead.approach, snap.time_s, float(lead.dist_to_stop_m), float(lead.speed_mps),
+                                float(plan.t_f), g, r, float(plan.v_star))
+            self.records.append(rec)
+            self.counts["platoons_formed"] += 1
+        else:
+            rec = previous.record
+            rec.trailing_id, rec.guided_ids = trailing, list(guided)
+            rec.t_f_s, rec.window_start_s, rec.window_end_s = float(plan.t_f), g, r
+            self._release_members(previous, keep=set(ids))
+        rec.plans += 1
+        if d.iterations >= 0:          # a solve ran (not a fallback decided before solving)
+            rec.solve_ms.append(round(1000.0 * d.wall_time_s, 3))
+            rec.iterations.append(int(d.iterations))
+        if d.violations:
+            rec.max_soft_violation = max(rec.max_soft_violation, max(d.violations.values()))
+        # the trailing CAV of a 1+n platoon is not controlled and stays free to lead its own
+        members = (lead.id, *guided) + ((trailing,) if trailing else ())
+        replan = self.opts["replan_period_s"]
+        act = _Active(rec, plan, lead.id, trailing, guided, lead.approach, not plan.fallback,
+                      snap.time_s + replan if replan else math.inf)
+        if plan.fallback:
+            reason = d.fallback_reason or "fallback"
+            rec.fallbacks += 1
+            rec.fallback_reasons.append(reason)
+            self.counts["fallbacks"] += 1
+            self.fallback_reasons[reason] = self.fallback_reasons.get(reason, 0) + 1
+            act.next_retry_s = snap.time_s + float(self.opts["retry_period_s"])
+            log.info("t=%.1f platoon %s: fallback (%s); CAVs follow SUMO", snap.time_s, lead.id, reason)
+        self.active[lead.id] = act
+        for vid in members:
+            self.member_of[vid] = lead.id
+        return True
+
+    def _release_members(self, act: _Active, keep: set[str] = frozenset()) -> None:
+        for vid, owner in list(self.member_of.items()):
+            if owner == act.lead_id and vid not in keep:
+                del self.member_of[vid]
+
+    def _end(self, act: _Active, snap: "Snapshot", actuator: "Actuator", reason: str) -> None:
+        act.record.end_reason = reason
+        for vid in (act.lead_id, act.trailing_id, *act.guided_ids):
+            if vid and vid in snap.vehicles and snap.vehicles[vid].kind == CAV:
+                actuator.release(vid)
+        self._release_members(act)
+        del self.active[act.lead_id]
+        self.led.add(act.lead_id)
+        if not self.opts["members_lead_again"]:
+            # one plan per platoon (the paper's): its other members do not lead a new one
+            self.led.update(v for v in (act.trailing_id, *act.record.guided_ids) if v)
+
+    # --- hooks --------------------------------------------------------------------------------
+    def on_step(self, snap: "Snapshot", actuator: "Actuator") -> None:
+        t = snap.time_s
+        vehicles = snap.vehicles
+        self._track(snap, actuator)
+        # 1. platoons whose lead left the CZ, or lost members
+        for act in list(self.active.values()):
+            lead = vehicles.get(act.lead_id)
+            if lead is None or lead.zone != CZ:
+                if lead is not None and (lead.zone == MZ or not lead.dist_to_stop_m > 0):
+                    act.record.lead_cross_s = t
+                    self._end(act, snap, actuator, "lead_crossed")
+                else:
+                    self.counts["lead_lost"] += 1
+                    self._end(act, snap, actuator, "lead_left")
+                continue
+            if act.trailing_id is not None and act.trailing_id not in vehicles:
+                self.counts["trailing_lost"] += 1
+                act.trailing_id = None
+            gone = [g for g in act.guided_ids if g not in vehicles]
+            if gone:
+                self.counts["members_left"] += len(gone)
+                act.guided_ids = tuple(g for g in act.guided_ids if g in vehicles)
+                for g in gone:
+                    self.member_of.pop(g, None)
+        # 2. re-planning (receding horizon, retries after a fallback, missed windows)
+        for act in list(self.active.values()):
+            lead = vehicles[act.lead_id]
+            far_enough = lead.dist_to_stop_m > float(self.opts["min_plan_distance_m"])
+            if not act.following:
+                if (t >= act.next_retry_s and far_enough
+                        and act.record.fallbacks <= int(self.opts["max_retries"])):
+                    self.counts["replans"] += 1
+                    if not self._plan(snap, lead, act):
+                        act.next_retry_s = t + float(self.opts["retry_period_s"])
+                continue
+            if t > act.plan.t_f + float(self.opts["missed_window_s"]) and lead.dist_to_stop_m > 1.0:
+                self.counts["missed_window_replans"] += 1
+                self.counts["replans"] += 1
+                self._plan(snap, lead, act)
+            elif t >= act.next_replan_s and far_enough:
+                self.counts["replans"] += 1
+                self._plan(snap, lead, act)
+        # 3. new platoons: a CAV in a CZ that leads nothing and is in no platoon
+        started: set[str] = set()
+        for v in vehicles.values():
+            if (v.kind == CAV and v.zone == CZ and v.id not in self.member_of and v.id not in self.led
+                    and v.approach not in started
+                    and v.dist_to_stop_m > float(self.opts["min_plan_distance_m"])):
+                if self._plan(snap, v, None):
+                    started.add(v.approach)
+                else:
+                    self.led.add(v.id)     # no platoon possible (no signal ahead): leave it to SUMO
+        # 4. commands for the step that follows
+        t_next = t + snap.step_length_s
+        source = self.name
+        for act in self.active.values():
+            if not act.following:
+                continue
+            plan = act.plan
+            for vid in (act.lead_id, act.trailing_id):
+                if vid is None or vid not in vehicles:
+                    continue
+                actuator.command_speed(vid, max(0.0, plan.commanded_speed(vid, t_next)), source)
+                self._commanded[vid] = (act, plan)
+            self._guided_cav_commands(snap, act, actuator)
+
+    def _guided_cav_commands(self, snap: "Snapshot", act: _Active, actuator: "Actuator") -> None:
+        ids = [g for g in act.guided_ids if g in snap.vehicles and snap.vehicles[g].kind == CAV
+               and snap.vehicles[g].zone == CZ]
+        if not ids:
+            return
+        vs = [snap.vehicles[g] for g in ids]
+        _acc, cmd = blov_speed_commands(np.array([v.speed_mps for v in vs]),
+                                        np.array([v.headway_front_m for v in vs]),
+                                        np.array([v.headway_back_m for v in vs]),
+                                        self._blov_params, snap.step_length_s)
+        actuator.command_speeds(ids, cmd.tolist(), GUIDED_CAV_SOURCE)
+
+    def _track(self, snap: "Snapshot", actuator: "Actuator") -> None:
+        """|SUMO speed - plan speed| of the CAVs commanded last step whose command SUMO kept."""
+        overridden = actuator.last_overridden
+        for vid, (act, plan) in self._commanded.items():
+            v = snap.vehicles.get(vid)
+            if v is None or vid in overridden:
+                continue
+            act.record.plan_speed_error_mps.append(abs(v.speed_mps - plan.commanded_speed(vid, snap.time_s)))
+        self._commanded = {}
+
+    def on_finish(self) -> dict[str, Any]:
+        for act in list(self.active.values()):
+            act.record.end_reason = act.record.end_reason or "run_ended"
+        solve_ms = [s for r in self.records for s in r.solve_ms]
+        iters = [i for r in self.records for i in r.iterations if i >= 0]
+        arrived = [r.arrived_in_window for r in self.records if r.arrived_in_window is not None]
+        rows = []
+        for r in self.records:
+            row = asdict(r)
+            errs = row.pop("plan_speed_error_mps")
+            row["arrived_in_window"] = r.arrived_in_window
+            row["plan_speed_error_max_mps"] = round(max(errs), 4) if errs else None
+            rows.append(row)
+        return {
+            **self.counts,
+            "fallback_reasons": dict(sorted(self.fallback_reasons.items())),
+            "replan_period_s": self.opts["replan_period_s"],
+            "solve_ms_median": round(statistics.median(solve_ms), 3) if solve_ms else None,
+            "solve_ms_max": round(max(solve_ms), 3) if solve_ms else None,
+            "iterations_median": statistics.median(iters) if iters else None,
+            "leads_arrived_in_window": sum(bool(a) for a in arrived),
+            "leads_arrived": len(arrived),
+            "platoons": rows,
+        }
+
+
+@register_method
+class OnePlusNPlusOne(PlatoonMethod):
+    """The paper's "1+n+1" control: lead and trailing CAV planned with the BLOV prediction."""
+
+    name = "1+n+1"
+    coordinator_method = "1+n+1"
+
+
+@register_method
+class OnePlusN(PlatoonMethod):
+    """The "1+n" benchmark: lead CAV only, predicted without the backward-looking effect (p = 1)."""
+
+    name = "1+n"
+    coordinator_method = "1+n"
+
+
+@register_method
+class GlosaMethod(Method):
+    """SUMO's GLOSA device on every CAV (``has.glosa.device``); no other control."""
+
+    name = "glosa"
+    DEFAULTS: ClassVar[dict[str, Any]] = {"range_m": 300.0, "min_speed_mps": 5.0,
+                                          "max_speedfactor": 1.0}
+
+    @classmethod
+    def known_options(cls) -> tuple[str, ...]:
+        return tuple(cls.DEFAULTS)
+
+    def __init__(self, params, options: Mapping[str, Any] | None = None) -> None:
+        super().__init__(params, options)
+        self.opts = {**self.DEFAULTS, **self.options}
+        for key, val in self.opts.items():
+            if not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
+                raise ConfigError(f"method 'glosa': option {key!r} must be a number > 0, got {val!r}")
+
+    def prepare_demand(self, demand: Path, work_dir: Path) -> Path:
+        """A copy of the demand whose CAV vTypes carry the GLOSA device and its parameters."""
+        tree = ET.parse(str(demand))
+        root = tree.getroot()
+        equipped = 0
+        for vt in root.iter("vType"):
+            kind = ""
+            for p in vt.findall("param"):
+                if p.get("key") == KIND_PARAM:
+                    kind = (p.get("value") or "").upper()
+            if kind == CAV or (not kind and (vt.get("id") or "").upper() == CAV):
+                for key, value in (("has.glosa.device", "true"),
+                                   ("device.glosa.range", repr(float(self.opts["range_m"]))),
+                                   ("device.glosa.min-speed", repr(float(self.opts["min_speed_mps"]))),
+                                   ("device.glosa.max-speedfactor",
+                                    repr(float(self.opts["max_speedfactor"])))):
+                    ET.SubElement(vt, "param", {"key": key, "value": value})
+                equipped += 1
+        if not equipped:
+            log.warning("%s: no CAV vType found; no vehicle gets the GLOSA device", demand)
+        out = work_dir / "demand.glosa.rou.xml"
+        tree.write(str(out), encoding="UTF-8", xml_declaration=True)
+        self.equipped_types = equipped
+        return out
+
+    def on_finish(self) -> dict[str, Any]:
+        return {"glosa_equipped_vtypes": getattr(self, "equipped_types", 0), **self.opts}
