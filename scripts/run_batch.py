@@ -3,10 +3,13 @@
 
     python scripts/run_batch.py --scenario NAME_OR_SUMOCFG --demand A.rou.xml B.rou.xml ... \
         --method none --jobs N --out DIR [--seed S] [--end SECONDS] [--mpr X] [--step-length DT] \
-        [--fcd] [--config FILE] [--tls ID] [--param KEY=VALUE ...] [--overwrite] [--traci] [--gui]
+        [--fcd] [--config FILE] [--tls ID] [--param KEY=VALUE ...] [--overwrite] [--traci] [--gui] \
+        [--executor local|dask] [--scheduler ADDRESS] [--max-input-mb MB]
 
-One process per run, --jobs at a time; each completed run writes DIR/<demand>__<method>__seed<S>/
-(see docs/outputs.md). Exit status: 0 all runs completed, 1 some run failed, 2 bad options/input.
+One process per run, --jobs at a time on this machine (--executor local, the default), or on the workers
+of a running dask scheduler (--executor dask --scheduler ADDRESS; needs pip install .[dask]); each
+completed run writes DIR/<demand>__<method>__seed<S>/ (see docs/outputs.md) on this machine either way.
+Exit status: 0 all runs completed, 1 some run failed, 2 bad options/input.
 """
 
 from __future__ import annotations
@@ -42,6 +45,12 @@ def _parser() -> argparse.ArgumentParser:
                    help="model parameter (cloud_coordinator.Params field), repeatable")
     p.add_argument("--config", default=None, help="JSON/TOML file with run options and a 'params' table")
     p.add_argument("--overwrite", action="store_true", help="replace existing run folders")
+    p.add_argument("--executor", choices=("local", "dask"), default="local",
+                   help="local: a process pool on this machine (default); dask: the workers of --scheduler")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="address of a running dask scheduler for --executor dask (e.g. tcp://host:8786)")
+    p.add_argument("--max-input-mb", type=float, default=None, metavar="MB",
+                   help="--executor dask: refuse runs whose input files exceed this size (default 128)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
@@ -54,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     from controller.batch import build_specs, check_output_dir, format_summary, run_batch
     from controller.config import config_from_mapping, load_config_file, parse_param_overrides
-    from controller.errors import ControllerError
+    from controller.errors import ConfigError, ControllerError
     from controller.runner import resolve_scenario_path, run_name
 
     try:
@@ -78,12 +87,42 @@ def main(argv: list[str] | None = None) -> int:
         if args.jobs < 1:
             raise ControllerError(f"--jobs: must be >= 1, got {args.jobs}")
         check_output_dir(args.out, [run_name(s.config) for s in specs], args.overwrite)
+        executor = _dask_executor(args, specs) if args.executor == "dask" else None
+        if executor is None and (args.scheduler is not None or args.max_input_mb is not None):
+            raise ConfigError("--scheduler/--max-input-mb: only with --executor dask")
     except ControllerError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    results = run_batch(specs, jobs=args.jobs, progress=not args.no_progress)
+    if executor is None:
+        results = run_batch(specs, jobs=args.jobs, progress=not args.no_progress)
+    else:
+        link = executor.dashboard_link
+        if link:
+            print(f"dask dashboard: {link}", file=sys.stderr)
+        with executor:
+            results = run_batch(specs, executor=executor, progress=not args.no_progress)
     print(format_summary(results))
     return 0 if all(r.ok for r in results) else 1
+
+
+def _dask_executor(args: argparse.Namespace, specs: list):
+    """A connected :class:`controller.distributed.DaskRunExecutor` with every run's inputs packed."""
+    from controller.distributed import DEFAULT_MAX_INPUT_MB, DaskRunExecutor
+    from controller.errors import ConfigError, ControllerError
+    if not args.scheduler:
+        raise ConfigError("--scheduler: --executor dask needs the address of a running dask scheduler "
+                          "(e.g. tcp://host:8786)")
+    if args.jobs != 1:
+        logging.getLogger("run_batch").info("--jobs is ignored with --executor dask: the workers' threads "
+                                            "set how many runs go at a time")
+    max_mb = DEFAULT_MAX_INPUT_MB if args.max_input_mb is None else args.max_input_mb
+    executor = DaskRunExecutor.connect(args.scheduler, max_input_mb=max_mb)
+    try:
+        executor.prepare(specs)
+    except ControllerError:
+        executor.shutdown(wait=False)
+        raise
+    return executor
 
 
 if __name__ == "__main__":
