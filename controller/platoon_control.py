@@ -103,6 +103,10 @@ class PlatoonRecord:
     lead_cross_s: float | None = None
     """When the lead actually crossed the stop line (entered the junction) [s]."""
     end_reason: str = ""
+    lead_overrides: int = 0
+    """Steps in which SUMO's checks overrode the lead's planned speed."""
+    trailing_overrides: int = 0
+    """Steps in which SUMO's checks overrode the trailing CAV's planned speed."""
     plan_speed_error_mps: list[float] = field(default_factory=list)
     """|SUMO speed - planned speed| of the controlled CAVs at every step their command was not
     overridden (summarised at the end)."""
@@ -260,11 +264,27 @@ class PlatoonMethod(Method):
             return None
         return psnaps[0], [v.id for v in lane]
 
+    def _earliest_arrival_s(self, lead: "VehicleState") -> float:
+        """Shortest time [s] for the lead to reach the stop line: full a_max up to the eq. 22 cap.
+
+        Eq. 22 only bounds the average speed; from a low speed a short window can still be out of
+        reach with a_max, which would make the OCP's terminal constraint infeasible.
+        """
+        prm = self.params
+        cap = min(prm.v_max_mps, 0.5 * (prm.v_max_mps + self.coordinator.v_star))
+        d = max(0.0, float(lead.dist_to_stop_m))
+        v0 = min(max(0.0, float(lead.speed_mps)), cap)
+        a = prm.a_max_mps2
+        d_acc = (cap * cap - v0 * v0) / (2.0 * a)
+        if d_acc >= d:
+            return (-v0 + math.sqrt(v0 * v0 + 2.0 * a * d)) / a
+        return (cap - v0) / a + (d - d_acc) / cap
+
     def _signal_window(self, snap: "Snapshot", lead: "VehicleState") -> tuple[SignalWindow, float, float] | None:
         info = self.context.signal_windows(lead.id) if self.context is not None else None
         if info is None or not info.windows:
             return None
-        earliest = snap.time_s
+        earliest = snap.time_s + self._earliest_arrival_s(lead)
         ahead = self._vehicle_ahead_arrival(snap, lead)
         if ahead is not None:
             earliest = max(earliest, ahead + self.ahead_gap_time_s)
@@ -383,10 +403,19 @@ class PlatoonMethod(Method):
                     if not self._plan(snap, lead, act):
                         act.next_retry_s = t + float(self.opts["retry_period_s"])
                 continue
-            if t > act.plan.t_f + float(self.opts["missed_window_s"]) and lead.dist_to_stop_m > 1.0:
+            if t > act.plan.t_f + float(self.opts["missed_window_s"]):
+                # the lead missed its window (held up by traffic ahead): plan for the next green if
+                # there is room to, else hand the platoon to SUMO until the lead crosses
                 self.counts["missed_window_replans"] += 1
-                self.counts["replans"] += 1
-                self._plan(snap, lead, act)
+                if far_enough:
+                    self.counts["replans"] += 1
+                    self._plan(snap, lead, act)
+                else:
+                    act.following = False
+                    act.next_retry_s = math.inf
+                    for vid in (act.lead_id, act.trailing_id):
+                        if vid and vid in vehicles:
+                            actuator.release(vid)
             elif t >= act.next_replan_s and far_enough:
                 self.counts["replans"] += 1
                 self._plan(snap, lead, act)
@@ -431,7 +460,13 @@ class PlatoonMethod(Method):
         overridden = actuator.last_overridden
         for vid, (act, plan) in self._commanded.items():
             v = snap.vehicles.get(vid)
-            if v is None or vid in overridden:
+            if v is None:
+                continue
+            if vid in overridden:
+                if vid == act.lead_id:
+                    act.record.lead_overrides += 1
+                else:
+                    act.record.trailing_overrides += 1
                 continue
             act.record.plan_speed_error_mps.append(abs(v.speed_mps - plan.commanded_speed(vid, snap.time_s)))
         self._commanded = {}

@@ -1,0 +1,184 @@
+"""Closed loop in real SUMO: none / 1+n / 1+n+1 / glosa, plans followed, leads inside their green.
+
+Every run goes through ``scripts/run_batch.py`` in its own process (libsumo: one simulation per
+process) with real CasADi solves; the checks read SUMO's statistic-output and the run folders.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+NET = ROOT / "sumo_scenarios" / "intersection" / "intersection.net.xml"
+METHODS = ("none", "1+n", "1+n+1", "glosa")
+END_S = 190.0
+
+pytestmark = pytest.mark.sumo
+
+
+def _batch(args: list[str], cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / "run_batch.py"), "--no-progress", *args],
+                          cwd=cwd, capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[str, Path]:
+    """Two cycles of 6-vehicle platoons on all four approaches, starting 100 m before the CZ."""
+    from sumo_scenarios.demand import platoon_demand
+
+    base = tmp_path_factory.mktemp("closed_loop")
+    demand = platoon_demand(NET, base / "cl.rou.xml", size=6, mpr=0.5, seed=3, cycles=2, lead_offset_m=400.0)
+    out = base / "runs"
+
+    def one(method: str) -> subprocess.CompletedProcess:
+        return _batch(["--scenario", "intersection", "--demand", str(demand), "--method", method,
+                       "--end", str(END_S), "--out", str(out)])
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        procs = dict(zip(METHODS, pool.map(one, METHODS)))
+    for method, proc in procs.items():
+        assert proc.returncode == 0, f"{method}: {proc.stdout}\n{proc.stderr}"
+    return {m: out / f"cl__{m}__seed1" for m in METHODS}
+
+
+def _metrics(folder: Path) -> dict:
+    return json.loads((folder / "metrics.json").read_text())
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_each_method_completes_cycles_without_collisions(runs, method):
+    m = _metrics(runs[method])
+    assert m["method"] == method
+    safety = m["safety"]
+    assert safety["collisions"] == 0
+    assert safety["teleports"] == 0
+    assert safety["emergency_braking"] == 0
+    assert m["completed"] >= 20          # vehicles of both cycles crossed and left
+    assert m["green"]["green_phases_used"] >= 4
+
+
+@pytest.mark.parametrize("method", ["1+n", "1+n+1"])
+def test_platoons_are_planned_and_commanded(runs, method):
+    mm = _metrics(runs[method])["method_metrics"]
+    assert mm["platoons_formed"] >= 8          # at least one per approach and cycle
+    assert mm["plans"] >= mm["platoons_formed"]
+    ok_plans = mm["plans"] - mm["fallbacks"]
+    assert ok_plans >= 0.8 * mm["plans"], mm["fallback_reasons"]
+    control = _metrics(runs[method])["control"]
+    assert control["commands"].get(method, 0) > 1000   # the CAVs were driven through setSpeed
+    if method == "1+n+1":
+        assert any(p["structure"] == "1+n+1" and p["trailing_id"] for p in mm["platoons"])
+    else:
+        assert all(p["trailing_id"] is None for p in mm["platoons"])
+
+
+@pytest.mark.parametrize("method", ["1+n", "1+n+1"])
+def test_cav_speeds_follow_plans_where_sumo_did_not_intervene(runs, method):
+    """SUMO's speed at step k equals the plan's speed at step k whenever SUMO kept the command."""
+    platoons = _metrics(runs[method])["method_metrics"]["platoons"]
+    checked = [p for p in platoons if p["plan_speed_error_max_mps"] is not None]
+    assert len(checked) >= 8
+    for p in checked:
+        assert p["plan_speed_error_max_mps"] < 0.02, p
+
+
+def test_lead_cav_reaches_stop_line_inside_its_planned_green(runs):
+    m = _metrics(runs["1+n+1"])
+    platoons = [p for p in m["method_metrics"]["platoons"] if p["lead_cross_s"] is not None]
+    assert len(platoons) >= 8
+    for p in platoons:
+        if p["fallbacks"]:
+            continue
+        assert p["window_start_s"] - 0.5 <= p["lead_cross_s"] <= p["window_end_s"], p
+        if p["lead_overrides"] == 0:        # nothing held it up: it arrives when planned
+            assert abs(p["lead_cross_s"] - p["t_f_s"]) < 1.0, p
+    assert sum(p["lead_overrides"] == 0 for p in platoons) >= 4
+
+
+def test_glosa_equips_cav_vtypes_only(runs):
+    """The GLOSA device is on the CAVs (SUMO answers its parameter) and not on the HDVs."""
+    folder = runs["glosa"]
+    assert _metrics(folder)["method_metrics"]["glosa_equipped_vtypes"] >= 1
+    code = f"""
+import libsumo as s, sys
+s.start(["sumo", "-c", {str(ROOT / 'sumo_scenarios/intersection/intersection.sumocfg')!r},
+         "-r", {str(folder / 'demand.glosa.rou.xml')!r}, "--no-step-log", "-W"])
+for _ in range(20):
+    s.simulationStep()
+res = {{"CAV": [], "HDV": []}}
+for v in s.vehicle.getIDList():
+    try:
+        s.vehicle.getParameter(v, "device.glosa.minSpeed"); ok = True
+    except Exception:
+        ok = False
+    res[s.vehicle.getTypeID(v)].append(ok)
+s.close()
+print(sum(res["CAV"]), len(res["CAV"]), sum(res["HDV"]), len(res["HDV"]))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    cav_ok, cav_n, hdv_ok, hdv_n = map(int, proc.stdout.split())
+    assert cav_n > 0 and hdv_n > 0
+    assert cav_ok == cav_n
+    assert hdv_ok == 0
+
+
+def test_controlled_platoons_idle_less_than_uncontrolled(runs):
+    """The point of the method: planned arrival in the green removes most stops at the red."""
+    idle = {m: _metrics(runs[m])["idle_time_s"]["mean"] for m in ("none", "1+n+1")}
+    assert idle["1+n+1"] < idle["none"], idle
+
+
+def test_receding_horizon_replans_with_warm_start(tmp_path):
+    from sumo_scenarios.demand import platoon_demand
+
+    demand = platoon_demand(NET, tmp_path / "rh.rou.xml", size=5, mpr=0.5, seed=5, cycles=1,
+                            approaches=["N", "E"], lead_offset_m=400.0)
+    cfg = tmp_path / "rh.json"
+    cfg.write_text(json.dumps({"method_options": {"replan_period_s": 2.0}}))
+    proc = _batch(["--scenario", "intersection", "--demand", str(demand), "--method", "1+n+1",
+                   "--config", str(cfg), "--end", "120", "--out", str(tmp_path / "out")])
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    m = _metrics(tmp_path / "out" / "rh__1+n+1__seed1")
+    mm = m["method_metrics"]
+    assert mm["replan_period_s"] == 2.0
+    assert mm["replans"] >= 5
+    assert m["safety"]["collisions"] == 0
+    assert any(p["plans"] >= 3 for p in mm["platoons"])
+    assert all(p["plan_speed_error_max_mps"] is None or p["plan_speed_error_max_mps"] < 0.02
+               for p in mm["platoons"])
+
+
+def test_users_own_network_with_mpr_runs_with_the_same_command(tmp_path):
+    """A T-junction of the user's: zones derived by the builder, CAVs marked by --mpr."""
+    from tests.test_scenarios_helpers import build_t_junction
+
+    net = build_t_junction(tmp_path)
+    (tmp_path / "t.sumocfg").write_text(
+        '<configuration><input><net-file value="t.net.xml"/></input>'
+        '<time><step-length value="0.1"/></time></configuration>')
+    routes = ['<routes>', '<vType id="car" length="5" accel="3" decel="6"/>']
+    for i in range(24):
+        src, dst = [("s_in", "w_out"), ("w1", "e_out")][i % 2]
+        routes.append(f'<trip id="t{i}" type="car" depart="{i * 4}" from="{src}" to="{dst}" departSpeed="10"/>')
+    routes.append("</routes>")
+    (tmp_path / "user.rou.xml").write_text("\n".join(routes))
+    proc = _batch(["--scenario", str(tmp_path / "t.sumocfg"), "--demand", str(tmp_path / "user.rou.xml"),
+                   "--method", "1+n+1", "--mpr", "0.5", "--seed", "2", "--end", "200",
+                   "--out", str(tmp_path / "out")])
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    folder = tmp_path / "out" / "user__1+n+1__seed2"
+    m = _metrics(folder)
+    assert (folder / "zones.add.xml").is_file()
+    assert m["tls_id"] == "J"
+    assert m["safety"]["collisions"] == 0
+    assert m["by_kind"]["CAV"]["vehicles"] > 0 and m["by_kind"]["HDV"]["vehicles"] > 0
+    assert m["method_metrics"]["platoons_formed"] >= 1
+    assert math.isfinite(m["cz_travel_time_s"]["mean"])
