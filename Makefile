@@ -4,6 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 DEMO_OUT ?= runs/demo
+DEMO_DEMAND := --demand sumo_scenarios/intersection/platoons.rou.xml sumo_scenarios/intersection/flows.rou.xml
 
 .PHONY: env demo test clean-demo
 
@@ -15,11 +16,15 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -e '.[dev]'
 	touch $(STAMP)
 
-# Headless batch on the bundled scenario: the paper's mixed platoons and a steady flow, method none.
+# Headless batches on the bundled scenario (the paper's mixed platoons and a steady flow), without
+# control and with the 1+n+1 controller, then the throughput and fuel report. Output: $(DEMO_OUT)
+# (the demo's own folder, replaced on every `make demo`).
 demo: $(STAMP)
-	$(PY) scripts/run_batch.py --scenario intersection \
-		--demand sumo_scenarios/intersection/platoons.rou.xml sumo_scenarios/intersection/flows.rou.xml \
-		--method none --jobs 2 --seed 1 --end 600 --out $(DEMO_OUT) --overwrite
+	$(PY) scripts/run_batch.py --scenario intersection $(DEMO_DEMAND) \
+		--method none --jobs 2 --seed 1 --end 600 --out $(DEMO_OUT)/runs --overwrite
+	$(PY) scripts/run_batch.py --scenario intersection $(DEMO_DEMAND) \
+		--method 1+n+1 --jobs 2 --seed 1 --end 600 --out $(DEMO_OUT)/runs --overwrite
+	$(PY) scripts/report.py $(DEMO_OUT)/runs --out $(DEMO_OUT)/report --overwrite
 
 test: $(STAMP)
 	$(PY) -m pytest -q
