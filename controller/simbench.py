@@ -1,0 +1,151 @@
+"""Simulation-side benchmarks: throughput against plain SUMO, batch scaling and peak memory.
+
+Every measurement runs in a fresh Python process (libsumo holds one simulation per process, and a
+fresh process gives an honest peak resident memory); figures are wall-clock seconds on whatever
+machine runs them, so the ratios to plain SUMO measured in the same invocation are the numbers to
+compare across machines.
+
+- *plain SUMO*: the same SUMO command line (outputs, collision checks, step length) stepped through
+  libsumo with no listener, no BLOV and no method;
+- *none / 1+n / 1+n+1 / 1+n+1_receding*: :func:`controller.runner.run_one` on the same demand
+  (snapshot, BLOV for HDVs, method, metrics and run folder included).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+log = logging.getLogger(__name__)
+
+ROOT = Path(__file__).resolve().parent.parent
+
+#: the methods measured, with their method options
+SIM_METHODS: dict[str, tuple[str, dict[str, Any]]] = {
+    "none": ("none", {}),
+    "1+n": ("1+n", {}),
+    "1+n+1": ("1+n+1", {}),
+    "1+n+1_receding": ("1+n+1", {"replan_period_s": 2.0}),
+}
+
+_CHILD = r"""
+import json, resource, sys, time
+sys.path.insert(0, {root!r})
+spec = json.loads({spec!r})
+t0 = time.perf_counter()
+if spec["kind"] == "plain":
+    import libsumo
+    libsumo.start(spec["cmd"])
+    end = spec["end_s"]
+    while libsumo.simulation.getTime() < end - 1e-6 and libsumo.simulation.getMinExpectedNumber() > 0:
+        libsumo.simulationStep()
+    sim_s = libsumo.simulation.getTime()
+    libsumo.close()
+    extra = {{}}
+else:
+    from controller.config import RunConfig
+    from controller.runner import RunSpec, run_one
+    from cloud_coordinator.params import Params
+    cfg = RunConfig(scenario=spec["scenario"], demand=spec["demand"], method=spec["method"],
+                    method_options=spec["options"], end_s=spec["end_s"], step_length_s=spec["step_s"],
+                    seed=spec["seed"])
+    folder = run_one(RunSpec(cfg, spec["out"], overwrite=True, quiet=True))
+    m = json.loads((folder / "metrics.json").read_text())
+    sim_s = m["sim_end_s"]
+    mm = m.get("method_metrics") or {{}}
+    extra = {{"collisions": m["safety"]["collisions"], "plans": mm.get("plans"),
+              "fallbacks": mm.get("fallbacks"), "solve_ms_median": mm.get("solve_ms_median")}}
+wall = time.perf_counter() - t0
+print("RESULT " + json.dumps({{"wall_s": wall, "sim_s": sim_s,
+                              "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                              **extra}}))
+"""
+
+
+def _child(spec: dict[str, Any], timeout_s: float = 3600.0) -> dict[str, Any]:
+    code = _CHILD.format(root=str(ROOT), spec=json.dumps(spec))
+    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout_s,
+                          env=env)
+    for line in proc.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[len("RESULT "):])
+    raise RuntimeError(f"benchmark child failed (exit {proc.returncode}): "
+                       f"{(proc.stderr.strip().splitlines() or ['no output'])[-1]}")
+
+
+def make_demand(work: Path, end_s: float, veh_per_hour: float = 500.0, seed: int = 1,
+                name: str = "bench") -> Path:
+    """A four-approach steady flow (MPR 0.5) of ``end_s`` seconds on the bundled intersection."""
+    from sumo_scenarios.demand import flow_demand
+    net = ROOT / "sumo_scenarios" / "intersection" / "intersection.net.xml"
+    return flow_demand(net, work / f"{name}.rou.xml", veh_per_hour=veh_per_hour, mpr=0.5, seed=seed,
+                       end_s=end_s)
+
+
+def plain_sumo_command(demand: Path, out: Path, end_s: float, step_s: float, seed: int) -> list[str]:
+    """The command line run_one would give SUMO, for the plain-SUMO reference."""
+    from controller.config import RunConfig
+    from controller.runner import prepare_scenario, sumo_command
+    cfg = RunConfig(scenario="intersection", demand=str(demand), method="none", end_s=end_s,
+                    step_length_s=step_s, seed=seed)
+    out.mkdir(parents=True, exist_ok=True)
+    prep = prepare_scenario(cfg, out)
+    return sumo_command(cfg, prep, out)
+
+
+def simulation_throughput(end_s: float = 3600.0, step_s: float = 0.1, seed: int = 1,
+                          methods: Sequence[str] = tuple(SIM_METHODS)) -> dict[str, Any]:
+    """Simulated seconds per wall second of plain SUMO and each method, one after another."""
+    with tempfile.TemporaryDirectory(prefix="simbench-") as tmp:
+        work = Path(tmp)
+        demand = make_demand(work, end_s, seed=seed)
+        results: dict[str, dict[str, Any]] = {}
+        cmd = plain_sumo_command(demand, work / "plain", end_s, step_s, seed)
+        log.info("plain SUMO, %.0f s at %.2f s steps", end_s, step_s)
+        results["plain_sumo"] = _child({"kind": "plain", "cmd": cmd, "end_s": end_s})
+        for name in methods:
+            method, options = SIM_METHODS[name]
+            log.info("%s, %.0f s at %.2f s steps", name, end_s, step_s)
+            results[name] = _child({"kind": "run", "scenario": "intersection", "demand": str(demand),
+                                    "method": method, "options": options, "end_s": end_s,
+                                    "step_s": step_s, "seed": seed, "out": str(work / "runs" / name)})
+    plain = results["plain_sumo"]
+    plain_rate = plain["sim_s"] / plain["wall_s"]
+    for r in results.values():
+        r["sim_s_per_wall_s"] = r["sim_s"] / r["wall_s"]
+    return {
+        "demand": {"kind": "flows, 4 approaches", "veh_per_hour_per_approach": 500.0, "mpr": 0.5,
+                   "end_s": end_s, "step_s": step_s, "seed": seed},
+        "plain_sumo_sim_s_per_wall_s": plain_rate,
+        "runs": results,
+        "ratio_to_plain": {name: results[name]["wall_s"] / plain["wall_s"] for name in methods},
+        "peak_rss_mb": {name: results[name]["peak_rss_mb"] for name in results},
+    }
+
+
+def batch_scaling(n_runs: int = 4, end_s: float = 300.0, method: str = "1+n+1") -> dict[str, Any]:
+    """Wall time of the same batch at ``--jobs 1`` and ``--jobs 2`` (scripts/run_batch.py)."""
+    out: dict[str, Any] = {"n_runs": n_runs, "end_s": end_s, "method": method}
+    with tempfile.TemporaryDirectory(prefix="batchbench-") as tmp:
+        work = Path(tmp)
+        demands = [make_demand(work, end_s, seed=i + 1, name=f"bench{i}") for i in range(n_runs)]
+        for jobs in (1, 2):
+            t0 = time.perf_counter()
+            proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "run_batch.py"), "--scenario",
+                                   "intersection", "--demand", *map(str, demands), "--method", method,
+                                   "--end", str(end_s), "--jobs", str(jobs), "--no-progress",
+                                   "--out", str(work / f"jobs{jobs}")], capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+            if proc.returncode != 0:
+                raise RuntimeError(f"batch at --jobs {jobs} failed: {proc.stdout[-500:]} {proc.stderr[-500:]}")
+            out[f"jobs{jobs}_wall_s"] = wall
+    out["speedup_jobs2"] = out["jobs1_wall_s"] / out["jobs2_wall_s"]
+    return out
