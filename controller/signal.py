@@ -44,6 +44,16 @@ class LinkTiming:
         return self.red_start_s - self.now_s
 
 
+def _check_walk(who: str, phases: Sequence[tuple[float, str]], current_phase: int, link_index: int) -> None:
+    if not phases:
+        raise ValueError(f"{who}: empty phase list")
+    if not 0 <= current_phase < len(phases):
+        raise ValueError(f"{who}: current_phase {current_phase} outside 0..{len(phases) - 1}")
+    for _, state in phases:
+        if not 0 <= link_index < len(state):
+            raise ValueError(f"{who}: link_index {link_index} outside the state {state!r}")
+
+
 def walk_link_timing(phases: Sequence[tuple[float, str]], current_phase: int, next_switch_s: float,
                      now_s: float, link_index: int, max_cycles: int = 3) -> tuple[bool, float, float]:
     """Walk a cyclic phase list from the current phase; return ``(green_now, green_start, red_start)``.
@@ -52,14 +62,8 @@ def walk_link_timing(phases: Sequence[tuple[float, str]], current_phase: int, ne
     as ``trafficlight.getNextSwitch`` returns it), the following phases last their durations. Times are
     absolute [s]; a link that never turns green (or never leaves it) within ``max_cycles`` gives inf.
     """
-    if not phases:
-        raise ValueError("walk_link_timing: empty phase list")
+    _check_walk("walk_link_timing", phases, current_phase, link_index)
     n = len(phases)
-    if not 0 <= current_phase < n:
-        raise ValueError(f"walk_link_timing: current_phase {current_phase} outside 0..{n - 1}")
-    for _, state in phases:
-        if not 0 <= link_index < len(state):
-            raise ValueError(f"walk_link_timing: link_index {link_index} outside the state {state!r}")
 
     def green(k: int) -> bool:
         return phases[k % n][1][link_index] in GREEN_STATES
@@ -82,20 +86,24 @@ def walk_link_timing(phases: Sequence[tuple[float, str]], current_phase: int, ne
     return green_now, float(green_start), float(red_start)
 
 
+def _program_state(sim: Any, tls_id: str) -> tuple[list[tuple[float, str]], int, float, float]:
+    """(phases of the running program, current phase, its end [s], now [s]) from SUMO."""
+    tl = sim.trafficlight
+    program = tl.getProgram(tls_id)
+    logics = tl.getAllProgramLogics(tls_id)
+    logic = next((lg for lg in logics if lg.programID == program), logics[0])
+    phases = [(float(p.duration), p.state) for p in logic.phases]
+    return phases, int(tl.getPhase(tls_id)), float(tl.getNextSwitch(tls_id)), float(sim.simulation.getTime())
+
+
 def link_timing(sim: Any, tls_id: str, link_index: int) -> LinkTiming:
     """Timing of ``link_index`` of traffic light ``tls_id`` in the running simulation ``sim``.
 
     ``sim`` is the ``libsumo`` or ``traci`` module (or a traci connection). Call it on events (a
     platoon forms), not every step: it costs a handful of TraCI calls.
     """
-    tl = sim.trafficlight
-    program = tl.getProgram(tls_id)
-    logics = tl.getAllProgramLogics(tls_id)
-    logic = next((lg for lg in logics if lg.programID == program), logics[0])
-    phases = [(float(p.duration), p.state) for p in logic.phases]
-    now = float(sim.simulation.getTime())
-    green_now, green_start, red_start = walk_link_timing(
-        phases, int(tl.getPhase(tls_id)), float(tl.getNextSwitch(tls_id)), now, link_index)
+    phases, current, next_switch, now = _program_state(sim, tls_id)
+    green_now, green_start, red_start = walk_link_timing(phases, current, next_switch, now, link_index)
     return LinkTiming(tls_id, link_index, now, green_now, green_start, red_start)
 
 
@@ -130,14 +138,8 @@ def walk_green_windows(phases: Sequence[tuple[float, str]], current_phase: int, 
     A window that is green at ``now_s`` starts at ``now_s``. Pure: the same inputs as
     :func:`walk_link_timing`.
     """
-    if not phases:
-        raise ValueError("walk_green_windows: empty phase list")
+    _check_walk("walk_green_windows", phases, current_phase, link_index)
     n = len(phases)
-    if not 0 <= current_phase < n:
-        raise ValueError(f"walk_green_windows: current_phase {current_phase} outside 0..{n - 1}")
-    for _, state in phases:
-        if not 0 <= link_index < len(state):
-            raise ValueError(f"walk_green_windows: link_index {link_index} outside the state {state!r}")
     windows: list[tuple[float, float]] = []
     k = current_phase
     green = phases[k][1][link_index] in GREEN_STATES
@@ -159,14 +161,8 @@ def walk_green_windows(phases: Sequence[tuple[float, str]], current_phase: int, 
 
 def link_green_windows(sim: Any, tls_id: str, link_index: int, count: int = 3) -> SignalInfo:
     """:class:`SignalInfo` of ``link_index`` of ``tls_id`` in the running simulation ``sim``."""
-    tl = sim.trafficlight
-    program = tl.getProgram(tls_id)
-    logics = tl.getAllProgramLogics(tls_id)
-    logic = next((lg for lg in logics if lg.programID == program), logics[0])
-    phases = [(float(p.duration), p.state) for p in logic.phases]
-    now = float(sim.simulation.getTime())
-    windows = walk_green_windows(phases, int(tl.getPhase(tls_id)), float(tl.getNextSwitch(tls_id)), now,
-                                 link_index, count)
+    phases, current, next_switch, now = _program_state(sim, tls_id)
+    windows = walk_green_windows(phases, current, next_switch, now, link_index, count)
     return SignalInfo(tls_id, link_index, now, tuple(windows), float(sum(d for d, _ in phases)))
 
 

@@ -45,3 +45,17 @@ def test_bad_arguments():
         walk_link_timing(PHASES, 6, 1.0, 0.0, 0)
     with pytest.raises(ValueError):
         walk_link_timing(PHASES, 0, 1.0, 0.0, 12)
+
+
+def test_green_windows_walk_from_red_green_and_yellow():
+    from controller.signal import walk_green_windows
+
+    phases = [(30, "GGrr"), (3, "yyrr"), (2, "rrrr"), (30, "rrGG"), (3, "rryy"), (2, "rrrr")]
+    # green now (phase 0 ends at 30): the current window starts now, then one per 70 s cycle
+    assert walk_green_windows(phases, 0, 30.0, 10.0, 1) == [(10.0, 30.0), (70.0, 100.0), (140.0, 170.0)]
+    # red for link 1 during the EW green: the next window opens when phase 0 comes back
+    assert walk_green_windows(phases, 3, 65.0, 40.0, 1, count=2) == [(70.0, 100.0), (140.0, 170.0)]
+    # yellow is not green: link 2 in the NS yellow waits for the EW green at 35 s
+    assert walk_green_windows(phases, 1, 33.0, 31.0, 2, count=1) == [(35.0, 65.0)]
+    with pytest.raises(ValueError, match="link_index"):
+        walk_green_windows(phases, 0, 30.0, 10.0, 7)
