@@ -77,6 +77,9 @@ class RunConfig:
     """Extra SUMO command-line arguments, appended as given."""
     params: Params = field(default_factory=Params)
     """Model parameters (Table 1 by default): BLOV a, p, h_c, v_max^F, v_max^B and the fuel model."""
+    faults: Mapping[str, Any] = field(default_factory=dict)
+    """Fault injection (:mod:`controller.faults`: removed members, stopped/moved CAVs, lane changes into
+    the CZ, lost or delayed state updates); empty = none."""
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ConfigError:
@@ -112,6 +115,11 @@ class RunConfig:
             raise bad("method_options", "expected a mapping")
         object.__setattr__(self, "sumo_args", tuple(str(a) for a in self.sumo_args))
         object.__setattr__(self, "method_options", dict(self.method_options))
+        if not isinstance(self.faults, Mapping):
+            raise bad("faults", "expected a mapping")
+        object.__setattr__(self, "faults", dict(self.faults))
+        from .faults import parse_faults
+        parse_faults(self.faults, "RunConfig.faults")
         from .methods import get_method  # late import: methods import config-free modules only
         get_method(self.method)
 

@@ -33,7 +33,11 @@ into the per-step controller:
 **Safe fallback.** A plan flagged ``fallback`` by the coordinator (solver failure, infeasible
 result, time budget) is not followed: its CAVs are handed to SUMO's own car-following model,
 which obeys the signal and keeps safe gaps, the event is counted, and planning is retried after
-``retry_period_s`` while the lead is still far enough from the stop line.
+``retry_period_s`` while the lead is still far enough from the stop line. A re-plan that falls back releases
+CAVs that were following the previous plan (``setSpeed(-1)``: they do not keep the last commanded
+speed). A planner that raises is treated the same way (reason ``exception:<type>``); nothing
+reaches the simulation loop as an exception. ``max_iter`` (IPOPT iterations, null = the solver's
+default) and ``time_budget_s`` bound a solve, e.g. ``max_iter: 0`` forces every solve to fail.
 
 ``glosa`` (:class:`GlosaMethod`) equips the CAVs with SUMO's built-in GLOSA device
 (``has.glosa.device`` on the CAV vTypes) and otherwise leaves them to SUMO: the baseline a SUMO
@@ -183,6 +187,7 @@ class PlatoonMethod(Method):
         "missed_window_s": 2.0,
         "ahead_gap_time_s": None,
         "members_lead_again": False,
+        "max_iter": None,
     }
 
     @classmethod
@@ -201,6 +206,10 @@ class PlatoonMethod(Method):
             val = opts[key]
             if not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
                 raise ConfigError(f"method {self.name!r}: option {key!r} must be a number > 0, got {val!r}")
+        mi = opts["max_iter"]
+        if mi is not None and (not isinstance(mi, int) or isinstance(mi, bool) or mi < 0):
+            raise ConfigError(f"method {self.name!r}: option 'max_iter' must be an integer >= 0 or null, "
+                              f"got {mi!r}")
         for key in ("max_guided", "min_guided", "max_retries"):
             if not isinstance(opts[key], int) or opts[key] < 0:
                 raise ConfigError(f"method {self.name!r}: option {key!r} must be an integer >= 0, "
@@ -208,7 +217,8 @@ class PlatoonMethod(Method):
         ocp = OcpOptions() if opts["n_intervals"] is None else OcpOptions(n_intervals=int(opts["n_intervals"]))
         budget = float(opts["time_budget_s"])
         self.coordinator = Coordinator(params, self.coordinator_method,
-                                       CoordinatorOptions(ocp=ocp, solver=SolverOptions(max_wall_time_s=budget),
+                                       CoordinatorOptions(ocp=ocp, solver=SolverOptions(
+                                           max_wall_time_s=budget, **({} if mi is None else {"max_iter": mi})),
                                                           time_budget_s=budget))
         gap_time = opts["ahead_gap_time_s"]
         self.ahead_gap_time_s = (self.coordinator.d_star / self.coordinator.v_star
@@ -223,6 +233,8 @@ class PlatoonMethod(Method):
         self.fallback_reasons: dict[str, int] = {}
         self._blov_params = params
         self._commanded: dict[str, tuple[_Active, Plan]] = {}
+        self._to_release: set[str] = set()
+        """CAVs of a platoon whose re-plan fell back: handed back to SUMO at the next commands."""
 
     # --- helpers ------------------------------------------------------------------------------
     def _plan_vehicle(self, v: "VehicleState") -> PlanVehicle:
@@ -309,7 +321,24 @@ class PlatoonMethod(Method):
             return False
         window, g, r = sig
         warm = previous.plan.warm_start if previous is not None and previous.following else None
-        plan = self.coordinator.plan(psnap, window, snap.time_s, warm_start=warm)
+        try:
+            plan = self.coordinator.plan(psnap, window, snap.time_s, warm_start=warm)
+        except Exception as exc:  # noqa: BLE001 - the coordinator should not raise; never into SUMO
+            reason = f"exception:{type(exc).__name__}"
+            log.warning("t=%.1f platoon %s: planning raised %s: %s; CAVs follow SUMO", snap.time_s,
+                        lead.id, type(exc).__name__, exc)
+            self.counts["fallbacks"] += 1
+            self.fallback_reasons[reason] = self.fallback_reasons.get(reason, 0) + 1
+            if previous is not None:
+                previous.record.fallbacks += 1
+                previous.record.fallback_reasons.append(reason)
+                if previous.following:
+                    self._to_release.update(v for v in (previous.lead_id, previous.trailing_id,
+                                                        *previous.guided_ids) if v)
+                previous.following = False
+                previous.next_retry_s = snap.time_s + float(self.opts["retry_period_s"])
+                return True
+            return False
         self.counts["plans"] += 1
         d = plan.diagnostics
         ids = psnap.vehicle_ids
@@ -344,6 +373,10 @@ class PlatoonMethod(Method):
             self.counts["fallbacks"] += 1
             self.fallback_reasons[reason] = self.fallback_reasons.get(reason, 0) + 1
             act.next_retry_s = snap.time_s + float(self.opts["retry_period_s"])
+            if previous is not None and previous.following:
+                # the CAVs hold the last commanded speed until released: hand them to SUMO
+                self._to_release.update(v for v in (previous.lead_id, previous.trailing_id,
+                                                    *previous.guided_ids) if v)
             log.info("t=%.1f platoon %s: fallback (%s); CAVs follow SUMO", snap.time_s, lead.id, reason)
         self.active[lead.id] = act
         for vid in members:
@@ -430,6 +463,11 @@ class PlatoonMethod(Method):
                 else:
                     self.led.add(v.id)     # no platoon possible (no signal ahead): leave it to SUMO
         # 4. commands for the step that follows
+        for vid in self._to_release:
+            v = vehicles.get(vid)
+            if v is not None and v.kind == CAV:
+                actuator.release(vid)
+        self._to_release = set()
         t_next = t + snap.step_length_s
         source = self.name
         for act in self.active.values():

@@ -55,13 +55,15 @@ class ControllerListener(traci.StepListener):
     trace: keep every resolved speed command (:attr:`actuator.trace`), for tests and analysis.
     cz_lane_change_mode: if set, SUMO laneChangeMode applied to every vehicle entering a CZ (e.g. 0 =
         no lane changes, the paper's assumption 3); SUMO's default 1621 is restored when it leaves.
+    faults: fault injection settings (:mod:`controller.faults`), None for none.
     """
 
     def __init__(self, sim: Any, zones: ZoneLayout | Any | str | Path, method: str | Method = "none",
                  params: Params | None = None, *, method_options: Mapping[str, Any] | None = None,
                  blov: bool = True, record: bool = True, neighbour_range_m: float = 150.0,
                  override_tol_mps: float = 1e-3, idle_speed_mps: float = 0.1, trace: bool = False,
-                 cz_lane_change_mode: int | None = None) -> None:
+                 cz_lane_change_mode: int | None = None,
+                 faults: Mapping[str, Any] | None = None) -> None:
         super().__init__()
         self.sim = sim
         if isinstance(zones, (str, Path)):
@@ -86,6 +88,9 @@ class ControllerListener(traci.StepListener):
         self._started = False
         self.snapshot: Snapshot | None = None
         self.steps = 0
+        from .faults import FaultInjector, parse_faults
+        spec = parse_faults(faults)
+        self.faults = FaultInjector(sim, spec) if spec is not None else None
 
     def _start(self) -> None:
         self.reader.start()
@@ -119,12 +124,21 @@ class ControllerListener(traci.StepListener):
         if self.blov is not None:
             self.blov.step(snap, self.actuator)
         method = self.method
-        method.on_step(snap, self.actuator)
+        msnap, mact = snap, self.actuator
+        if self.faults is not None:     # state loss/latency: only the method sees a degraded state
+            msnap, mact = self.faults.method_view(snap, self.actuator)
+        method.on_step(msnap, mact)
         if snap.time_s + 1e-9 >= self._next_control_s:
-            method.on_control(snap, self.actuator)
+            method.on_control(msnap, mact)
             period = method.control_period_s
             self._next_control_s = snap.time_s + period if period else -math.inf
+        if self.faults is not None:
+            self.faults.apply(snap, self.actuator, method)
         return True
+
+    def faults_summary(self) -> dict[str, Any]:
+        """What the fault injector did (the ``faults`` entry of metrics.json); empty without faults."""
+        return self.faults.summary() if self.faults is not None else {}
 
     def _lock_lanes(self, snap: Snapshot) -> None:
         in_cz = {vid for (zone, _lane), ids in snap.zone_members.items() if zone == "CZ" for vid in ids}

@@ -94,12 +94,37 @@ def read_net_summary(net_file: Path) -> tuple[set[str], list[str]]:
             elif el.tag == "tlLogic":
                 if el.get("id") not in tls:
                     tls.append(el.get("id", ""))
+                _check_tl_phases(net_file, el)
                 el.clear()
     except FileNotFoundError:
         raise InputError(f"{net_file}: no such network file (field 'net-file')") from None
     except ET.ParseError as exc:
         raise InputError(f"{net_file}: malformed XML ({exc})") from None
     return edges, tls
+
+
+def _check_tl_phases(net_file: Path, tl: ET.Element) -> None:
+    """A static program must have phases of finite duration > 0 and at least one green phase."""
+    tl_id = tl.get("id", "")
+    phases = tl.findall("phase")
+    if not phases:
+        raise InputError(f"{net_file}: traffic light {tl_id!r} has no phases (field 'phase')")
+    green = 0.0
+    for k, ph in enumerate(phases):
+        raw = ph.get("duration", "")
+        try:
+            duration = float(raw)
+        except ValueError:
+            raise InputError(f"{net_file}: traffic light {tl_id!r} phase {k} has duration {raw!r} "
+                             f"(field 'duration')") from None
+        if not math.isfinite(duration) or duration <= 0:
+            raise InputError(f"{net_file}: traffic light {tl_id!r} phase {k} has duration {raw!r}, "
+                             f"must be > 0 (field 'duration')")
+        if any(c in "Gg" for c in ph.get("state", "")):
+            green += duration
+    if green <= 0:
+        raise InputError(f"{net_file}: traffic light {tl_id!r} has no green phase (green time 0, "
+                         f"field 'state')")
 
 
 def validate_demand(path: Path, net_edges: set[str], net_file: Path | str = "the network") -> int:
@@ -190,6 +215,36 @@ def _cfg_values(cfg: Path) -> dict[str, list[Path]]:
     return out
 
 
+def _demand_edges(demand: str) -> set[str]:
+    """Edges a route file names (routes, from/to/via); empty if it cannot be read (checked later)."""
+    try:
+        root = ET.parse(str(Path(demand).expanduser())).getroot()
+    except (ET.ParseError, OSError):
+        return set()
+    edges: set[str] = set()
+    for el in root.iter():
+        for attr in ("edges", "from", "to", "via"):
+            edges.update((el.get(attr) or "").split())
+    return edges
+
+
+def _check_zone_lengths(zoneset: Any, net: Path, demand: str) -> None:
+    """Refuse a derived CZ shorter than asked for on an approach the demand uses.
+
+    An approach shorter than CZ + OZ only shortens the OZ (observation; logged by
+    :func:`sumo_scenarios.zones.derive_zones`); an approach shorter than the CZ would put platoon
+    formation (t_0) at the approach's start, so it is an error.
+    """
+    used = _demand_edges(demand)
+    for z in zoneset.zones:
+        if z.cz_length_m >= zoneset.cz_length_m - 1e-6:
+            continue
+        edges = {lane.rpartition("_")[0] for lane in (*z.cz_lanes, *z.oz_lanes)}
+        if not used or edges & used:
+            raise InputError(f"{net}: approach lane {z.lane!r} has only {z.cz_length_m:g} m before the stop "
+                             f"line, shorter than the CZ (field 'cz_length_m' = {zoneset.cz_length_m:g})")
+
+
 def resolve_scenario_path(name_or_path: str) -> Path:
     from sumo_scenarios import ScenarioError, scenario_path
     try:
@@ -242,6 +297,7 @@ def prepare_scenario(config: RunConfig, work_dir: Path) -> PreparedScenario:
             add_file, zones_json = write_zones(zoneset, work_dir / "zones.add.xml")
         except ScenarioError as exc:
             raise InputError(str(exc)) from None
+        _check_zone_lengths(zoneset, net, config.demand)
         additionals.append(Path(add_file).resolve())
         zones_json = Path(zones_json).resolve()
         layout = ZoneLayout.from_json(zones_json)
@@ -341,7 +397,7 @@ def _simulate(config: RunConfig, prep: PreparedScenario, cmd: list[str], work_di
             method_options=config.method_options,
             blov=config.blov, neighbour_range_m=config.neighbour_range_m,
             override_tol_mps=config.override_tol_mps, idle_speed_mps=config.idle_speed_mps, trace=trace,
-            cz_lane_change_mode=config.cz_lane_change_mode)
+            cz_lane_change_mode=config.cz_lane_change_mode, faults=config.faults)
         sim.addStepListener(listener)
         end = config.end_s if config.end_s is not None else math.inf
         eps = 1e-6
@@ -446,6 +502,7 @@ def run_one(spec: RunSpec) -> Path:
             "safety": stats,
             "control": result["summary"],
             "method_metrics": result["method_metrics"],
+            "faults": listener.faults_summary(),
             "config": config.to_dict(),
             "versions": package_versions(),
             "command": list(spec.command),

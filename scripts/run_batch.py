@@ -82,6 +82,11 @@ def main(argv: list[str] | None = None) -> int:
         base = config_from_mapping(values, source, scenario=args.scenario, demand=args.demand[0], **fixed)
         if args.param:
             base = base.replace(params=parse_param_overrides(args.param, base.params))
+        from controller.methods import create_method
+        try:                                   # bad method options: exit 2, not a failed run
+            create_method(base.method, base.params, base.method_options)
+        except ConfigError as exc:
+            raise ConfigError(f"{source}: method_options: {exc}") from None
         command = [Path(sys.executable).name, "scripts/run_batch.py", *argv]
         specs = build_specs(base, args.demand, args.out, overwrite=args.overwrite, command=command)
         if args.jobs < 1:
