@@ -8,6 +8,7 @@ Public names are re-exported here; see the submodules for details:
 * :mod:`.timing` - ``SignalWindow``, ``terminal_time`` (eq. 21-22);
 * :mod:`.platoon` - ``VehicleState``, ``PlatoonSnapshot``, ``form_platoons``;
 * :mod:`.dynamics` / :mod:`.ocp` / :mod:`.solvers` - model, OCP (eq. 8-20) and solver objects;
+* :mod:`.ahead` - ``AheadTrajectory``: the vehicle directly ahead of a lead CAV;
 * :mod:`.coordinator` - ``Coordinator``, ``Plan``, ``Diagnostics``.
 """
 
@@ -20,6 +21,7 @@ from .models import (
     cav_derivative,
     equilibrium_headway,
     equilibrium_speed,
+    krauss_required_gap,
     ov_backward,
     ov_forward,
     terminal_velocity,
@@ -33,9 +35,10 @@ from .platoon import (
     VehicleState,
     form_platoons,
 )
+from .ahead import AheadTrajectory, AheadTrajectoryError
 from .dynamics import PlatoonModel
 from .ocp import OcpOptions, OcpTrajectory, PlatoonOCP, SOFT_FAMILIES
-from .solvers import IpoptBackend, SolveResult, SolverOptions
+from .solvers import FatropBackend, IpoptBackend, SolveResult, SolverOptions, make_backend
 from .coordinator import (
     Coordinator,
     CoordinatorError,
@@ -48,10 +51,10 @@ from .coordinator import (
 __all__ = [
     "ParameterError", "Params", "TerminalVelocity", "akcelik_fuel_ml", "akcelik_fuel_rate",
     "blov_acceleration", "cav_derivative", "equilibrium_headway", "equilibrium_speed",
-    "ov_backward", "ov_forward", "terminal_velocity", "tractive_power_kw",
+    "krauss_required_gap", "ov_backward", "ov_forward", "terminal_velocity", "tractive_power_kw",
     "SignalWindow", "TerminalTime", "TerminalTimeError", "terminal_time",
     "PlatoonFormationError", "PlatoonSnapshot", "VehicleKind", "VehicleState", "form_platoons",
-    "PlatoonModel", "OcpOptions", "OcpTrajectory", "PlatoonOCP", "SOFT_FAMILIES",
-    "IpoptBackend", "SolveResult", "SolverOptions",
+    "AheadTrajectory", "AheadTrajectoryError", "PlatoonModel", "OcpOptions", "OcpTrajectory", "PlatoonOCP", "SOFT_FAMILIES",
+    "FatropBackend", "IpoptBackend", "SolveResult", "SolverOptions", "make_backend",
     "Coordinator", "CoordinatorError", "CoordinatorOptions", "Diagnostics", "Plan", "WarmStart",
 ]

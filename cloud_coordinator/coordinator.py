@@ -1,6 +1,7 @@
 """The Coordinator: from a platoon snapshot and the signal timing to a plan for the CAVs.
 
-``Coordinator(params, method, options).plan(snapshot, signal, t_now_s, warm_start=None)``
+``Coordinator(params, method, options).plan(snapshot, signal, t_now_s, warm_start=None, *,
+ahead=None)``
 
 1. v*, d* from eq. 13-14 (:func:`models.terminal_velocity`; the same v* for both methods, so
    their plans are comparable);
@@ -9,6 +10,13 @@
    IPOPT from a roll-out guess or from a warm start (a previous :class:`Plan`'s ``warm_start``);
 4. a :class:`Plan` with the CAV trajectories on the node grid, the guided vehicles' predicted
    trajectories and per-solve :class:`Diagnostics`.
+
+``ahead`` (an :class:`AheadTrajectory`, optional): the predicted trajectory of the vehicle
+directly ahead of the lead (last vehicle of the platoon ahead, or a free vehicle). It is
+interpolated onto the node grid (constant-speed extrapolation beyond its own grid) and enters
+the OCP as parameters of the soft family ``lead_ahead_gap`` (gap >= d_safe and SUMO's Krauss safe
+gap with tau = ``Params.cav_time_gap_s``). Without it the family is inactive (still reported, 0).
+The trailing CAV keeps the Krauss gap to its predecessor (``trailing_safe_gap``).
 
 Methods (see :mod:`dynamics`): "1+n+1" controls the lead and the trailing CAV (if the snapshot
 has one) and predicts the guided vehicles with BLOV (the given p); "1+n" controls the lead only,
@@ -20,8 +28,10 @@ not in the plan, not in the cost).
 
 * the lead CAV brakes with the constant deceleration that stops it 1 m before the stop line
   (no braking if it is already past the line, never harder than a_min): a safe "prepare to stop";
-* the trailing CAV (1+n+1) follows its predecessor with a PD law on the gap (reference
-  h_c - 2 m), bounded by the hard acceleration and speed limits;
+  with a vehicle ahead it brakes harder if a PD law on the Krauss safe gap asks for it;
+* the trailing CAV (1+n+1) follows its predecessor with a PD law on the headway (reference
+  :func:`ocp.trailing_reference_headway`: inside band (16), beyond the Krauss safe headway),
+  bounded by the hard acceleration and speed limits;
 * the guided vehicles are predicted by the model.
 
 The SUMO side should keep SUMO's own safety checks active (speedMode 31) in every case.
@@ -38,12 +48,13 @@ from typing import Mapping
 
 import numpy as np
 
+from .ahead import AheadTrajectory
 from .dynamics import PlatoonModel
 from .models import terminal_velocity
-from .ocp import OcpOptions, OcpTrajectory, PlatoonOCP
+from .ocp import OcpOptions, OcpTrajectory, PlatoonOCP, follow_accel, trailing_reference_headway
 from .params import Params
 from .platoon import PlatoonSnapshot
-from .solvers import IpoptBackend, SolveResult, SolverOptions
+from .solvers import IpoptBackend, SolveResult, SolverOptions, make_backend
 from .timing import SignalWindow, terminal_time
 
 log = logging.getLogger(__name__)
@@ -160,6 +171,8 @@ class Plan:
     diagnostics: Diagnostics
     fallback: bool
     warm_start: WarmStart | None = None
+    ahead_id: str | None = None
+    """Id of the vehicle ahead of the lead that the plan accounted for (None: none given)."""
 
     @property
     def controlled_ids(self) -> tuple[str, ...]:
@@ -228,7 +241,7 @@ class Coordinator:
         budget = min(solver_opts.max_wall_time_s, self.options.time_budget_s)
         if budget != solver_opts.max_wall_time_s:
             solver_opts = replace(solver_opts, max_wall_time_s=budget)
-        backend = IpoptBackend(PlatoonOCP(model, self.options.ocp), solver_opts)
+        backend = make_backend(model, self.options.ocp, solver_opts)
         self._cache[key] = backend
         return backend, time.perf_counter() - t0
 
@@ -247,10 +260,29 @@ class Coordinator:
         return vehicles
 
     # --- planning -----------------------------------------------------------------------------
+    def ahead_on_grid(self, ahead: AheadTrajectory | None, t_grid: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray] | None:
+        """(rear-bumper positions [m], speeds [m/s]) of the vehicle ahead at the nodes."""
+        if ahead is None:
+            return None
+        if not isinstance(ahead, AheadTrajectory):
+            raise CoordinatorError(f"ahead: expected an AheadTrajectory or None, got "
+                                   f"{type(ahead).__name__}")
+        x, v = ahead.at(t_grid)
+        length = self.params.vehicle_length_m if ahead.length_m is None else ahead.length_m
+        return x - length, v
+
     def plan(self, snapshot: PlatoonSnapshot, signal: SignalWindow, t_now_s: float,
-             warm_start: WarmStart | None = None) -> Plan:
-        """Plan the platoon's CAVs from ``t_now_s`` to t_f (see module docstring)."""
+             warm_start: WarmStart | None = None, *, ahead: AheadTrajectory | None = None) -> Plan:
+        """Plan the platoon's CAVs from ``t_now_s`` to t_f (see module docstring).
+
+        ``ahead``: predicted trajectory of the vehicle directly ahead of the lead, or None.
+        Raises :class:`CoordinatorError` only for an ``ahead`` of the wrong type."""
         t_start = time.perf_counter()
+        if ahead is not None and not isinstance(ahead, AheadTrajectory):
+            raise CoordinatorError(f"ahead: expected an AheadTrajectory or None, got "
+                                   f"{type(ahead).__name__}")
+        ahead_id = None if ahead is None else ahead.vehicle_id
         model = self.model_for(snapshot)
         members = self._members(snapshot, model)
         x_init = np.concatenate([[v.position_m for v in members], [v.speed_mps for v in members]])
@@ -262,38 +294,41 @@ class Coordinator:
             horizon = t_f - t_now_s
             if horizon < self.options.min_horizon_s:
                 return self._fallback(snapshot, model, x_init, t_now_s, t_f, "horizon_too_short",
-                                      t_start)
+                                      t_start, ahead=ahead)
             if horizon > self.options.max_horizon_s:
                 return self._fallback(snapshot, model, x_init, t_now_s, t_f, "horizon_too_long",
-                                      t_start)
+                                      t_start, ahead=ahead)
             backend, build_time = self.solver_for(model)
             ocp = backend.ocp
             key = self._key(model)
             t_grid = t_now_s + np.linspace(0.0, horizon, ocp.options.n_intervals + 1)
+            ahead_xv = self.ahead_on_grid(ahead, t_grid)
             lam_x = lam_g = None
             if (warm_start is not None and warm_start.key == key
                     and warm_start.vehicle_ids == tuple(v.vehicle_id for v in members)):
-                guess = _shift(ocp, warm_start, t_grid, x_init)
+                guess = _shift(ocp, warm_start, t_grid, x_init, ahead_xv)
                 lam_x, lam_g = warm_start.lam_x, warm_start.lam_g
             else:
-                guess = ocp.initial_guess(x_init, horizon, self.v_star)
-            res = backend.solve(x_init, horizon, self.v_star, ocp.pack(guess), lam_x, lam_g)
+                guess = ocp.initial_guess(x_init, horizon, self.v_star, ahead_xv)
+            res = backend.solve(x_init, horizon, self.v_star, ocp.pack(guess), lam_x, lam_g,
+                                ahead=ahead_xv)
             return self._finish(snapshot, model, ocp, res, x_init, t_grid, t_f, build_time,
-                                t_start)
+                                t_start, ahead, ahead_xv)
         except Exception as exc:  # noqa: BLE001 - never propagate into the simulation loop
             log.warning("plan for platoon %s failed: %s: %s", snapshot.lead.vehicle_id,
                         type(exc).__name__, exc)
             return self._fallback(snapshot, model, x_init, t_now_s, t_f,
                                   f"exception:{type(exc).__name__}: {exc}", t_start,
-                                  build_time=build_time)
+                                  build_time=build_time, ahead=ahead)
 
     def _finish(self, snapshot, model, ocp: PlatoonOCP, res: SolveResult, x_init, t_grid, t_f,
-                build_time, t_start) -> Plan:
+                build_time, t_start, ahead=None, ahead_xv=None) -> Plan:
         horizon = t_grid[-1] - t_grid[0]
         traj = ocp.unpack(res.w)
-        p = ocp.parameters(horizon, self.v_star)
+        p = ocp.parameters(horizon, self.v_star, ahead_xv)
         terms = {k: float(v) for k, v in ocp.terms_function(w=res.w, p=p).items()}
-        soft = {k: float(np.max(v, initial=0.0)) for k, v in ocp.violations(traj.states).items()}
+        soft = {k: float(np.max(v, initial=0.0))
+                for k, v in ocp.violations(traj.states, ahead_xv).items()}
         hard = ocp.hard_violations(traj, x_init, horizon)
         smooth_err = _fuel_smoothing_error(model, traj, horizon, ocp.options.fuel_smooth_eps,
                                            ocp.options.fuel_smooth_eps_accel)
@@ -313,14 +348,14 @@ class Coordinator:
         if reason is not None:
             log.info("platoon %s: fallback (%s)", snapshot.lead.vehicle_id, reason)
             return self._fallback(snapshot, model, x_init, t_grid[0], t_f, reason, t_start,
-                                  diag=diag)
+                                  diag=diag, ahead=ahead)
         warm = WarmStart(self._key(model), tuple(v.vehicle_id for v in self._members(snapshot, model)),
                          t_grid, traj, res.lam_x, res.lam_g)
         return self._make_plan(snapshot, model, t_grid, traj.states, traj.controls, t_f, diag,
-                               False, warm)
+                               False, warm, ahead)
 
     def _make_plan(self, snapshot, model, t_grid, states, controls, t_f, diag, fallback,
-                   warm) -> Plan:
+                   warm, ahead=None) -> Plan:
         xs, vs = model.split(states)
         m, n = model.n_vehicles, model.n_guided
         trailing = model.has_trailing
@@ -335,10 +370,10 @@ class Coordinator:
             trailing_position=xs[:, m - 1].copy() if trailing else None,
             guided_positions=xs[:, 1:1 + n].copy(), guided_speeds=vs[:, 1:1 + n].copy(),
             v_star=self.v_star, t_f=float(t_f), diagnostics=diag, fallback=fallback,
-            warm_start=warm)
+            warm_start=warm, ahead_id=None if ahead is None else ahead.vehicle_id)
 
     def _fallback(self, snapshot, model, x_init, t_now_s, t_f, reason, t_start, diag=None,
-                  build_time=0.0) -> Plan:
+                  build_time=0.0, ahead=None) -> Plan:
         prm = self.params
         horizon = (t_f - t_now_s) if np.isfinite(t_f) and t_f - t_now_s > 0 else np.nan
         if not np.isfinite(horizon) or horizon < self.options.min_horizon_s or \
@@ -358,13 +393,22 @@ class Coordinator:
         a_lead = float(np.clip(a_lead, prm.a_min_mps2, 0.0))
         states, controls = [np.asarray(x_init, float)], []
         x = states[0].copy()
-        for _ in range(N):
+        t_grid = t_now_s + np.linspace(0.0, horizon, N + 1)
+        try:
+            ahead_xv = self.ahead_on_grid(ahead, t_grid)
+        except Exception:  # noqa: BLE001 - a bad ahead must not break the fallback
+            ahead_xv = None
+        for k in range(N):
             v = x[m:]
             u0 = max(a_lead, -v[0] / dt) if v[0] > 0 else 0.0
+            if ahead_xv is not None:
+                u_follow = follow_accel(ahead_xv[0][k] - x[0], v[0], ahead_xv[1][k], prm)
+                u0 = max(min(u0, u_follow), prm.a_min_mps2, -v[0] / dt)
             u = [u0]
             if model.has_trailing:
                 gap = x[m - 2] - x[m - 1]
-                ut = 0.5 * (gap - (prm.h_c_m - 2.0)) + (v[m - 2] - v[m - 1])
+                ref = trailing_reference_headway(v[m - 1], v[m - 2], prm)
+                ut = 0.5 * (gap - ref) + (v[m - 2] - v[m - 1])
                 ut = float(np.clip(ut, max(prm.a_min_mps2, (prm.v_min_mps - v[m - 1]) / dt),
                                    min(prm.a_max_mps2, (prm.v_max_mps - v[m - 1]) / dt)))
                 u.append(ut)
@@ -378,9 +422,8 @@ class Coordinator:
                                {}, {}, float("nan"), reason)
         diag = Diagnostics(**{**diag.__dict__, "fallback_reason": reason,
                               "total_time_s": time.perf_counter() - t_start})
-        t_grid = t_now_s + np.linspace(0.0, horizon, N + 1)
         return self._make_plan(snapshot, model, t_grid, states_arr, controls_arr,
-                               t_f if np.isfinite(t_f) else t_grid[-1], diag, True, None)
+                               t_f if np.isfinite(t_f) else t_grid[-1], diag, True, None, ahead)
 
 
 def _rk4_numpy(model: PlatoonModel, x: np.ndarray, u: np.ndarray, dt: float,
@@ -411,7 +454,8 @@ def _fuel_smoothing_error(model: PlatoonModel, traj: OcpTrajectory, horizon: flo
     return total
 
 
-def _shift(ocp: PlatoonOCP, warm: WarmStart, t_grid: np.ndarray, x_init: np.ndarray) -> OcpTrajectory:
+def _shift(ocp: PlatoonOCP, warm: WarmStart, t_grid: np.ndarray, x_init: np.ndarray,
+           ahead_xv=None) -> OcpTrajectory:
     """Interpolate a previous solution onto a new node grid (states linear, controls held)."""
     old_t = warm.t_grid
     tr = warm.trajectory
@@ -421,7 +465,8 @@ def _shift(ocp: PlatoonOCP, warm: WarmStart, t_grid: np.ndarray, x_init: np.ndar
     mids = 0.5 * (t_grid[:-1] + t_grid[1:])
     idx = np.clip(np.searchsorted(old_t, mids, side="right") - 1, 0, len(tr.controls) - 1)
     controls = tr.controls[idx]
-    slacks = {fam: np.maximum(v, 0.0) + 1e-6 for fam, v in ocp.violations(states).items()}
+    slacks = {fam: np.maximum(v, 0.0) + 1e-6
+              for fam, v in ocp.violations(states, ahead_xv).items()}
     same = len(old_t) == len(t_grid) and np.allclose(old_t, t_grid)
     inner = tr.inner if same else None
     if same:

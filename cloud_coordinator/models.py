@@ -152,6 +152,19 @@ def terminal_velocity(params: Params) -> TerminalVelocity:
     return TerminalVelocity(float(v_star), float(d_star))
 
 
+# --- SUMO's Krauss safe gap (not in the paper) ----------------------------------------------
+
+def krauss_required_gap(follower_speed_mps: Any, leader_speed_mps: Any, params: Params) -> Any:
+    """Bumper-to-bumper gap [m] a CAV needs behind a leader so that SUMO's Krauss safe speed does
+    not override it: ``d_safe + tau v_f + (v_f^2 - v_l^2) / (2 b)``, with tau =
+    ``params.cav_time_gap_s`` (the vType's tau), b = ``|a_min|`` (its decel) and d_safe its
+    minGap. Equivalent to ``v_f <= v_safe = -b tau + sqrt(b^2 tau^2 + v_l^2 + 2 b (gap - minGap))``.
+    """
+    b = -params.a_min_mps2
+    vf, vl = follower_speed_mps, leader_speed_mps
+    return params.d_safe_m + params.cav_time_gap_s * vf + (vf * vf - vl * vl) / (2.0 * b)
+
+
 # --- CAV double integrator (eq. 6-7) ------------------------------------------------------
 
 def cav_derivative(position_m: Any, speed_mps: Any, accel_mps2: Any) -> tuple[Any, Any]:

@@ -11,10 +11,11 @@ An RK4 roll-out of the same model (:meth:`PlatoonModel.integrator`) gives the in
 Decision variables are laid out stage-wise (``X_0, U_0, Z_0, X_1, S_1, U_1, Z_1, ..., X_N, S_N``,
 Z = inner collocation states) and the
 constraints likewise (collocation equations of interval k, then the path constraints of node
-k+1). Note: fatrop's automatic structure detection (tried) still rejects this NLP, because the
-Radau end point X_{k+1} appears inside the collocation equations instead of in a gap-closing
-constraint ``X_{k+1} - F(X_k, U_k) = 0``; a fatrop back-end needs Z_kd as a stage control and
-an explicit ``X_{k+1} - Z_kd = 0``.
+k+1). fatrop cannot use this layout (the Radau end point X_{k+1} appears inside the
+collocation equations instead of in a gap-closing constraint); :mod:`.shooting` has stage-wise
+layouts of the same problem for it (multiple shooting, and collocation with Z_kd as a stage
+control and an explicit ``X_{k+1} - Z_kd = 0``). Measured, neither beats this one with IPOPT
+(``scripts/benchmark.py``).
 
 Cost (eq. 8-12), in mL and squared errors as in the paper, divided by ``cost_scale`` inside the
 NLP for conditioning only:
@@ -35,7 +36,14 @@ Constraints, enforced at the nodes k = 1..N:
   terminal window (19): ``-x0_max <= x_0(t_f) <= 0``;
 * soft (slack >= 0, exact penalty): ``guided_gap`` (15) for guided vehicles, ``trailing_gap_min``
   (lower side of 16, i.e. 15 for the trailing CAV), ``trailing_gap_max`` (upper side of 16),
-  ``guided_accel`` (18) and ``guided_speed`` (17) of the guided vehicles.
+  ``guided_accel`` (18) and ``guided_speed`` (17) of the guided vehicles;
+* soft, not in the paper (SUMO consistency; :func:`models.krauss_required_gap`):
+  ``trailing_safe_gap``: the trailing CAV keeps SUMO's Krauss safe gap to its predecessor,
+  ``gap - d_safe >= tau v_t + (v_t^2 - v_p^2) / (2 |a_min|)``; ``lead_ahead_gap``: the lead keeps
+  both ``gap >= d_safe`` and the Krauss gap to the vehicle directly ahead of it, whose predicted
+  rear-bumper positions and speeds at the N+1 nodes are NLP parameters (far ahead when there is
+  none, which makes the rows inactive). At v* the Krauss headway (about 19.2 m) leaves a narrow
+  band below h_c = 20 m for (16); both stay soft and are reported separately.
 """
 
 from __future__ import annotations
@@ -47,11 +55,19 @@ import casadi as ca
 import numpy as np
 
 from .dynamics import PlatoonModel
+from .models import krauss_required_gap
 from .params import Params
 
+INACTIVE_AHEAD_M = 1.0e4
+"""Rear-bumper position [m] of the "vehicle ahead" used when there is none (10 km past the stop
+line, at v_max): the ``lead_ahead_gap`` rows are then inactive."""
+
 SOFT_FAMILIES = ("guided_gap", "trailing_gap_min", "trailing_gap_max", "guided_accel",
-                 "guided_speed")
+                 "guided_speed", "trailing_safe_gap", "lead_ahead_gap")
 """Names of the softened constraint families (see module docstring)."""
+
+
+TRANSCRIPTIONS = ("collocation", "multiple_shooting")
 
 
 @dataclass(frozen=True)
@@ -68,6 +84,15 @@ class OcpOptions:
     collocation_degree: int = 3
     """Radau IIA collocation points per interval (order 2d-1, L-stable: fits stiff BLOV)."""
     rollout_substeps: int = 8
+    transcription: str = "collocation"
+    """"collocation" (Radau, :class:`PlatoonOCP`) or "multiple_shooting" (RK4 interval maps,
+    stage-wise for fatrop, :class:`shooting.ShootingOCP`)."""
+    shooting_substeps: int = 2
+    """RK4 sub-steps per interval of the multiple-shooting transcription."""
+    shooting_symbolic: str = "MX"
+    """"MX": the multiple-shooting NLP calls one interval-map Function per interval (its
+    derivatives are generated once, small); "SX": everything expanded into one expression graph
+    (the whole-NLP exact Hessian is then much more expensive to evaluate, measured)."""
     """RK4 sub-steps per interval of the roll-outs used for the initial guess and checks."""
     fuel_smooth_eps: float = 2.0
     """Smoothing width eps [kW] of the clip P_T = max(0, .) in Akcelik's model. Tractive powers
@@ -89,6 +114,11 @@ class OcpOptions:
     rho_trailing_gap_max: float = 1e6
     rho_guided_accel: float = 1e3
     rho_guided_speed: float = 1e6
+    rho_trailing_safe_gap: float = 1e7
+    rho_lead_ahead_gap: float = 1e7
+    safe_gap_margin_m: float = 0.0
+    """Extra gap [m] added to the Krauss safe gap of ``trailing_safe_gap`` and ``lead_ahead_gap``
+    (e.g. for SUMO's discrete-time braking distances); >= 0."""
     rho_quadratic: float = 1e3
     """Weight of an added ``sum(slack^2)`` for every soft family (objective units per unit^2 per
     node). It does not change which violations are zero (the L1 part stays exact) but gives the
@@ -98,15 +128,26 @@ class OcpOptions:
     def __post_init__(self) -> None:
         if not isinstance(self.n_intervals, int) or self.n_intervals < 2:
             raise ValueError(f"OcpOptions.n_intervals: must be an integer >= 2, got {self.n_intervals!r}")
-        for name in ("collocation_degree", "rollout_substeps"):
+        if self.shooting_symbolic not in ("MX", "SX"):
+            raise ValueError(f"OcpOptions.shooting_symbolic: expected 'MX' or 'SX', got "
+                             f"{self.shooting_symbolic!r}")
+        if self.transcription not in TRANSCRIPTIONS:
+            raise ValueError(f"OcpOptions.transcription: expected one of {TRANSCRIPTIONS}, got "
+                             f"{self.transcription!r}")
+        for name in ("collocation_degree", "rollout_substeps", "shooting_substeps"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"OcpOptions.{name}: must be an integer >= 1, got {value!r}")
         for name in ("fuel_smooth_eps", "fuel_smooth_eps_accel", "cost_scale", "accel_reg", "jerk_reg", "rho_guided_gap", "rho_trailing_gap_min",
-                     "rho_trailing_gap_max", "rho_guided_accel", "rho_guided_speed", "rho_quadratic"):
+                     "rho_trailing_gap_max", "rho_guided_accel", "rho_guided_speed", "rho_quadratic",
+                     "rho_trailing_safe_gap", "rho_lead_ahead_gap"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"OcpOptions.{name}: must be finite and > 0, got {value!r}")
+
+        if not np.isfinite(self.safe_gap_margin_m) or self.safe_gap_margin_m < 0:
+            raise ValueError(f"OcpOptions.safe_gap_margin_m: must be finite and >= 0, got "
+                             f"{self.safe_gap_margin_m!r}")
 
     def rho(self, family: str) -> float:
         return float(getattr(self, f"rho_{family}"))
@@ -172,6 +213,8 @@ class PlatoonOCP:
         if self.model.has_trailing:
             fam["trailing_gap_min"] = 1
             fam["trailing_gap_max"] = 1
+            fam["trailing_safe_gap"] = 1
+        fam["lead_ahead_gap"] = 1
         return {k: v for k, v in fam.items() if v > 0}
 
     def _build(self) -> None:
@@ -183,8 +226,10 @@ class PlatoonOCP:
         C, B = _collocation_matrices(tau)
         ode = mdl.ode
         A = mdl.accel_function
-        P = ca.SX.sym("P", 5)
+        P = ca.SX.sym("P", 5 + 2 * (N + 1))
         dt, v_star, w1, w2, w3 = P[0], P[1], P[2], P[3], P[4]
+        ahead_rear, ahead_speed = P[5:6 + N], P[6 + N:7 + 2 * N]
+        margin = opt.safe_gap_margin_m
         lay = OcpLayout(s={k: [] for k in fams})
         w, g, lbg, ubg = [], [], [], []
         pos = 0
@@ -247,21 +292,8 @@ class PlatoonOCP:
                 lay.s[fam_name].append(blk)
                 penalty = penalty + opt.rho(fam_name) * ca.sum1(S[fam_name]) \
                     + opt.rho_quadratic * ca.sumsqr(S[fam_name])
-            n = mdl.n_guided
-            if n:
-                gi = ca.vertcat(*[x[i - 1] - x[i] - L for i in mdl.guided_indices])
-                add_con(gi + S["guided_gap"], dsafe, inf)
-                acc = A(Xk, ca.DM.zeros(nu))  # guided accelerations do not depend on U
-                ag = acc[1:1 + n]
-                add_con(ag + S["guided_accel"], prm.a_min_mps2, inf)
-                add_con(ag - S["guided_accel"], -inf, prm.a_max_mps2)
-                vg = v[1:1 + n]
-                add_con(vg + S["guided_speed"], prm.v_min_mps, inf)
-                add_con(vg - S["guided_speed"], -inf, prm.v_max_mps)
-            if mdl.has_trailing:
-                gt = x[m - 2] - x[m - 1]
-                add_con(gt + S["trailing_gap_min"], dsafe + L, inf)
-                add_con(gt - S["trailing_gap_max"], -inf, hc)
+            for expr, lo, hi in self.node_rows(Xk, S, ahead_rear[k + 1], ahead_speed[k + 1]):
+                add_con(expr, lo, hi)
         xN, vN = Xk[:m], Xk[m:]
         term_pos = w1 * xN[0] ** 2
         term_speed = w2 * ca.sumsqr(vN - v_star)
@@ -283,6 +315,36 @@ class PlatoonOCP:
         self.step_function = mdl.integrator(opt.rollout_substeps, None)
         self.families = fams
 
+    def node_rows(self, Xk, S: dict, ahead_rear_k, ahead_speed_k) -> list[tuple]:
+        """Soft path-constraint rows ``(expr, lower, upper)`` at one node: state ``Xk``, slacks
+        ``S`` (family -> symbol), the vehicle ahead's rear-bumper position and speed."""
+        mdl, prm, opt = self.model, self.params, self.options
+        m, n, nu = mdl.n_vehicles, mdl.n_guided, mdl.n_controls
+        L, dsafe, hc, inf = prm.vehicle_length_m, prm.d_safe_m, prm.h_c_m, np.inf
+        margin = opt.safe_gap_margin_m
+        x, v = Xk[:m], Xk[m:2 * m]
+        rows = []
+        if n:
+            gi = ca.vertcat(*[x[i - 1] - x[i] - L for i in mdl.guided_indices])
+            rows.append((gi + S["guided_gap"], dsafe, inf))
+            acc = mdl.accel_function(Xk[:2 * m], ca.DM.zeros(nu))  # guided: independent of U
+            ag = acc[1:1 + n]
+            rows.append((ag + S["guided_accel"], prm.a_min_mps2, inf))
+            rows.append((ag - S["guided_accel"], -inf, prm.a_max_mps2))
+            vg = v[1:1 + n]
+            rows.append((vg + S["guided_speed"], prm.v_min_mps, inf))
+            rows.append((vg - S["guided_speed"], -inf, prm.v_max_mps))
+        if mdl.has_trailing:
+            gt = x[m - 2] - x[m - 1]
+            rows.append((gt + S["trailing_gap_min"], dsafe + L, inf))
+            rows.append((gt - S["trailing_gap_max"], -inf, hc))
+            req = krauss_required_gap(v[m - 1], v[m - 2], prm) + margin
+            rows.append((gt - L - req + S["trailing_safe_gap"], 0.0, inf))
+        ga = ahead_rear_k - x[0]
+        req = krauss_required_gap(v[0], ahead_speed_k, prm) + margin
+        rows.append((ca.vertcat(ga - dsafe, ga - req) + S["lead_ahead_gap"], 0.0, inf))
+        return rows
+
     # --- NLP access -------------------------------------------------------------------------
     @property
     def nlp(self) -> dict[str, ca.SX]:
@@ -297,10 +359,29 @@ class PlatoonOCP:
     def ubg(self) -> np.ndarray:
         return self._ubg
 
-    def parameters(self, horizon_s: float, v_star_mps: float) -> np.ndarray:
+    def parameters(self, horizon_s: float, v_star_mps: float,
+                   ahead: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """NLP parameter vector. ``ahead``: (rear-bumper positions [m], speeds [m/s]) of the
+        vehicle ahead of the lead at the N+1 nodes, or None (no vehicle ahead: inactive)."""
         prm = self.params
-        return np.array([horizon_s / self.options.n_intervals, v_star_mps, prm.w_position,
-                         prm.w_speed, prm.w_gap])
+        rear, speed = self.ahead_values(ahead)
+        return np.concatenate([[horizon_s / self.options.n_intervals, v_star_mps,
+                                prm.w_position, prm.w_speed, prm.w_gap], rear, speed])
+
+    def ahead_values(self, ahead: tuple[np.ndarray, np.ndarray] | None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """``ahead`` checked and as (N+1,) arrays; the inactive values when None."""
+        N = self.options.n_intervals
+        if ahead is None:
+            return np.full(N + 1, INACTIVE_AHEAD_M), np.full(N + 1, self.params.v_max_mps)
+        rear = np.asarray(ahead[0], float).reshape(-1)
+        speed = np.asarray(ahead[1], float).reshape(-1)
+        if rear.size != N + 1 or speed.size != N + 1:
+            raise ValueError(f"ahead: expected {N + 1} positions and speeds, got {rear.size} and "
+                             f"{speed.size}")
+        if not (np.all(np.isfinite(rear)) and np.all(np.isfinite(speed))):
+            raise ValueError("ahead: positions and speeds must be finite")
+        return rear, speed
 
     def bounds(self, x_init: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(lbx, ubx): fixed initial state, hard CAV bounds, lead terminal window, slacks >= 0."""
@@ -369,12 +450,14 @@ class PlatoonOCP:
             xs.append(np.asarray(self.step_function(xs[-1], uk, dt)[0]).reshape(-1))
         return np.array(xs)
 
-    def initial_guess(self, x_init: np.ndarray, horizon_s: float, v_star_mps: float) -> OcpTrajectory:
+    def initial_guess(self, x_init: np.ndarray, horizon_s: float, v_star_mps: float,
+                      ahead: tuple[np.ndarray, np.ndarray] | None = None) -> OcpTrajectory:
         """A dynamically consistent guess from a forward roll-out of simple feedback laws.
 
-        Lead: a constant acceleration that brings it to ``-x0_max/2`` at ``t_f`` (clipped to the
-        hard bounds, and to speeds in [v_min, v_max]). Trailing CAV: a PD law on the gap to its
-        predecessor with reference ``h_c - 2 m`` (inside the band of eq. 16).
+        Lead: a constant acceleration that brings it to ``-x0_max/2`` at ``t_f``, limited by a
+        PD law keeping the Krauss safe gap (plus 1 m) to the vehicle ahead, if any (clipped to
+        the hard bounds, and to speeds in [v_min, v_max]). Trailing CAV: a PD law on the
+        headway to its predecessor, with the reference :func:`trailing_reference_headway`.
         """
         mdl, prm, opt = self.model, self.params, self.options
         N, m = opt.n_intervals, mdl.n_vehicles
@@ -384,10 +467,17 @@ class PlatoonOCP:
         a_lead = 2.0 * (target - x[0] - x[m] * horizon_s) / horizon_s ** 2
         a_lead = float(np.clip(a_lead, prm.a_min_mps2, prm.a_max_mps2))
         states, controls, inner = [x.copy()], [], []
-        gap_ref = prm.h_c_m - 2.0
-        for _ in range(N):
+        rear, speed = (None, None) if ahead is None else self.ahead_values(ahead)
+        for k in range(N):
             xs, vs = x[:m], x[m:]
             u0 = a_lead
+            if rear is not None:
+                # re-aim at the target from the current state (the follow law may have slowed
+                # the lead down), then keep the safe gap to the vehicle ahead
+                t_rem = horizon_s - k * dt
+                u0 = float(np.clip(2.0 * (target - xs[0] - vs[0] * t_rem) / t_rem ** 2,
+                                   prm.a_min_mps2, prm.a_max_mps2))
+                u0 = min(u0, follow_accel(rear[k] - xs[0], vs[0], speed[k], prm))
             if vs[0] + u0 * dt > prm.v_max_mps:
                 u0 = (prm.v_max_mps - vs[0]) / dt
             if vs[0] + u0 * dt < prm.v_min_mps:
@@ -395,6 +485,7 @@ class PlatoonOCP:
             u = [u0]
             if mdl.has_trailing:
                 gap = xs[m - 2] - xs[m - 1]
+                gap_ref = trailing_reference_headway(vs[m - 1], vs[m - 2], prm)
                 ut = 0.5 * (gap - gap_ref) + 1.0 * (vs[m - 2] - vs[m - 1])
                 vt = vs[m - 1]
                 ut = float(np.clip(ut, max(prm.a_min_mps2, (prm.v_min_mps - vt) / dt),
@@ -407,13 +498,15 @@ class PlatoonOCP:
             x = np.asarray(self.step_function(x, u, dt)[0]).reshape(-1)
             states.append(x.copy())
         states_arr, controls_arr = np.array(states), np.array(controls)
-        viol = self.violations(states_arr)
+        viol = self.violations(states_arr, ahead)
         slacks = {fam: np.maximum(viol[fam], 0.0) + 1e-3 for fam in self.families}
-        inner_arr = np.array(inner).reshape(N, opt.collocation_degree - 1, mdl.n_states)
+        inner_arr = np.array(inner).reshape(N, len(self.tau) - 2, mdl.n_states)
         return OcpTrajectory(states_arr, controls_arr, slacks, inner_arr)
 
-    def violations(self, states: np.ndarray) -> dict[str, np.ndarray]:
-        """Per-node (nodes 1..N) violation of each soft family, >= 0, computed from states."""
+    def violations(self, states: np.ndarray, ahead: tuple[np.ndarray, np.ndarray] | None = None
+                   ) -> dict[str, np.ndarray]:
+        """Per-node (nodes 1..N) violation of each soft family, >= 0, computed from states
+        (``ahead`` as in :meth:`parameters`). Gap families in m."""
         mdl, prm = self.model, self.params
         m, n = mdl.n_vehicles, mdl.n_guided
         xs, vs = mdl.split(states[1:])
@@ -433,6 +526,13 @@ class PlatoonOCP:
             gt = (xs[:, m - 2] - xs[:, m - 1])[:, None]
             out["trailing_gap_min"] = np.maximum(prm.d_safe_m + L - gt, 0.0)
             out["trailing_gap_max"] = np.maximum(gt - prm.h_c_m, 0.0)
+            req = krauss_required_gap(vs[:, m - 1], vs[:, m - 2], prm) + self.options.safe_gap_margin_m
+            out["trailing_safe_gap"] = np.maximum(req + L - gt[:, 0], 0.0)[:, None]
+        rear, speed = self.ahead_values(ahead)
+        ga = rear[1:] - xs[:, 0]
+        req = krauss_required_gap(vs[:, 0], speed[1:], prm) + self.options.safe_gap_margin_m
+        out["lead_ahead_gap"] = np.maximum.reduce([prm.d_safe_m - ga, req - ga,
+                                                   np.zeros_like(ga)])[:, None]
         return out
 
     def hard_violations(self, traj: OcpTrajectory, x_init: np.ndarray,
@@ -466,6 +566,25 @@ class PlatoonOCP:
     @cached_property
     def n_variables(self) -> int:
         return self.layout.n_w
+
+
+def trailing_reference_headway(v_follower_mps: float, v_leader_mps: float,
+                               params: Params) -> float:
+    """Headway reference [m] of the trailing CAV's PD laws (initial guess, fallback): midway
+    between the Krauss safe headway and h_c (the band of eq. 16 narrowed by SUMO's safe gap);
+    the safe headway plus 0.5 m when that exceeds h_c."""
+    safe = params.vehicle_length_m + krauss_required_gap(v_follower_mps, v_leader_mps, params)
+    lo = max(safe, params.vehicle_length_m + params.d_safe_m)
+    if lo + 0.5 >= params.h_c_m:
+        return float(lo + 0.5)
+    return float(0.5 * (lo + params.h_c_m))
+
+
+def follow_accel(gap_m: float, v_mps: float, v_ahead_mps: float, params: Params) -> float:
+    """Acceleration [m/s^2] of a PD law keeping a CAV 1 m beyond the Krauss safe bumper gap
+    ``gap_m`` to the vehicle ahead (used by the initial guess and the fallback plans)."""
+    ref = max(krauss_required_gap(v_mps, v_ahead_mps, params), params.d_safe_m) + 1.0
+    return float(0.5 * (gap_m - ref) + 1.0 * (v_ahead_mps - v_mps))
 
 
 def _collocation_matrices(tau: list[float]) -> tuple[np.ndarray, np.ndarray]:

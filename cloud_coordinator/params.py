@@ -34,6 +34,12 @@ class Params:
     """Vehicle length L_veh [m] (eq. 15-16)."""
     d_safe_m: float = 2.5
     """Minimum bumper-to-bumper gap d_safe [m] (eq. 15-16). Not in Table 1: SUMO's default minGap."""
+    cav_time_gap_s: float = 1.0
+    """Reaction time tau [s] of the CAVs in SUMO's Krauss safe-gap condition (the CAV vType's
+    ``tau``; not in the paper): a CAV f behind a vehicle l keeps
+    ``bumper gap - d_safe >= tau v_f + (v_f^2 - v_l^2) / (2 |a_min|)`` (soft families
+    ``trailing_safe_gap`` and ``lead_ahead_gap`` of the OCP). 0 reduces it to a braking-distance
+    condition."""
 
     # --- BLOV car-following model (eq. 3-5) ----------------------------------------------
     h_c_m: float = 20.0
@@ -98,7 +104,7 @@ class Params:
             if getattr(self, name) <= 0:
                 raise ParameterError(f"Params.{name}: must be > 0, got {getattr(self, name)!r}")
         non_negative = (
-            "v_min_mps", "d_safe_m", "w_position", "w_speed", "w_gap", "fuel_idle_mlps",
+            "v_min_mps", "d_safe_m", "cav_time_gap_s", "w_position", "w_speed", "w_gap", "fuel_idle_mlps",
             "fuel_beta1_ml_per_kj", "fuel_beta2_ml_per_kj_mps2", "drag_d1_kn",
             "drag_d2_kn_per_mps", "drag_d3_kn_per_mps2", "x0_max_m",
         )

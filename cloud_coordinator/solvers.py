@@ -2,8 +2,9 @@
 
 A back-end takes an OCP (built once), an initial state, a horizon and v*, and an optional warm
 start (primal and dual vectors), and returns a :class:`SolveResult`. It never raises for a
-numerical failure: the status says so. Other solvers (fatrop, a particle swarm) can be added by
-implementing the same ``solve`` signature.
+numerical failure: the status says so. :class:`FatropBackend` implements the same ``solve``
+signature on a stage-wise layout (:mod:`.shooting`); the particle-swarm baseline is in
+:mod:`.pso`. :func:`make_backend` picks OCP class and back-end from the options.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from .ocp import PlatoonOCP
 log = logging.getLogger(__name__)
 
 SUCCESS_STATUSES = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
+BACKENDS = ("ipopt", "fatrop")
 
 
 @dataclass(frozen=True)
@@ -35,12 +37,24 @@ class SolverOptions:
     max_iter: int = 300
     max_wall_time_s: float = 2.0
     """IPOPT's own wall-clock limit [s] (the coordinator also checks its time budget)."""
+    backend: str = "ipopt"
+    """"ipopt" (:class:`IpoptBackend`) or "fatrop" (:class:`FatropBackend`, on a stage-wise
+    layout of the OCP: multiple shooting or stage-wise collocation, by ``OcpOptions``)."""
     linear_solver: str = "mumps"
     mu_strategy: str = "adaptive"
+    """IPOPT mu_strategy of the warm-started solves (and of cold ones if cold_mu_strategy is None)."""
+    cold_mu_strategy: str | None = "monotone"
+    """mu_strategy of the cold solves. Measured (n = 4 and 10, 25 s): "monotone" needs about half
+    the iterations of "adaptive" from the roll-out guess, while "adaptive" re-solves a warm
+    start in 2-4 iterations where "monotone" needs 8-50."""
     warm_mu_init: float = 1e-4
     """Initial barrier parameter of a warm-started solve."""
     extra: dict[str, Any] = field(default_factory=dict)
     """More IPOPT options, passed through unchanged."""
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"SolverOptions.backend: expected one of {BACKENDS}, got {self.backend!r}")
 
 
 @dataclass(frozen=True)
@@ -72,7 +86,8 @@ class SolveResult:
 class OcpSolver(Protocol):
     def solve(self, x_init: np.ndarray, horizon_s: float, v_star_mps: float,
               w0: np.ndarray, lam_x0: np.ndarray | None = None,
-              lam_g0: np.ndarray | None = None) -> SolveResult: ...
+              lam_g0: np.ndarray | None = None, *,
+              ahead: tuple[np.ndarray, np.ndarray] | None = None) -> SolveResult: ...
 
 
 class IpoptBackend:
@@ -102,7 +117,9 @@ class IpoptBackend:
             # help on these KKT systems (measured: 3-5x faster per iteration without them);
             # AMD ordering (0) was the fastest of MUMPS' orderings here
             "mumps_scaling": 0, "mumps_pivtol": 1e-8, "mumps_pivot_order": 0, "max_wall_time": o.max_wall_time_s,
-            "linear_solver": o.linear_solver, "mu_strategy": o.mu_strategy,
+            "linear_solver": o.linear_solver,
+            "mu_strategy": o.mu_strategy if warm or o.cold_mu_strategy is None
+            else o.cold_mu_strategy,
             "fixed_variable_treatment": "make_parameter",
         }
         if warm:
@@ -116,10 +133,13 @@ class IpoptBackend:
 
     def solve(self, x_init: np.ndarray, horizon_s: float, v_star_mps: float,
               w0: np.ndarray, lam_x0: np.ndarray | None = None,
-              lam_g0: np.ndarray | None = None) -> SolveResult:
+              lam_g0: np.ndarray | None = None, *,
+              ahead: tuple[np.ndarray, np.ndarray] | None = None) -> SolveResult:
+        """Solve from ``w0`` (and multipliers, if both given: warm). ``ahead``: the vehicle
+        ahead of the lead at the nodes, see :meth:`PlatoonOCP.parameters`."""
         ocp = self.ocp
         lbx, ubx = ocp.bounds(x_init)
-        p = ocp.parameters(horizon_s, v_star_mps)
+        p = ocp.parameters(horizon_s, v_star_mps, ahead)
         w0 = np.clip(np.asarray(w0, float), lbx, ubx)
         warm = lam_x0 is not None and lam_g0 is not None
         args = dict(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=ocp.lbg, ubg=ocp.ubg)
@@ -148,3 +168,75 @@ class IpoptBackend:
         wall = time.perf_counter() - t0
         ok = status in SUCCESS_STATUSES and bool(np.all(np.isfinite(w)))
         return SolveResult(w, lam_x, lam_g, f, status, ok, iters, wall, t_solver, warm)
+
+
+class FatropBackend:
+    """fatrop (structure-exploiting interior point, Riccati recursion) on a stage-wise OCP:
+    :class:`~cloud_coordinator.shooting.ShootingOCP` or
+    :class:`~cloud_coordinator.shooting.StagewiseCollocationOCP` (they give the per-stage sizes).
+
+    Same ``solve`` signature as :class:`IpoptBackend`; multipliers are not passed on (fatrop
+    starts from the primal guess only), so ``warm_started`` reports a primal warm start.
+    Measured on this problem it is not faster than IPOPT (see scripts/benchmark.py), because the
+    exact Hessian of the RK4 interval maps dominates (multiple shooting) or the stages are
+    large (stage-wise collocation).
+    """
+
+    def __init__(self, ocp, options: SolverOptions | None = None) -> None:
+        self.ocp = ocp
+        self.options = options or SolverOptions()
+        t0 = time.perf_counter()
+        o = self.options
+        opts: dict[str, Any] = dict(ocp.fatrop_structure())
+        opts.update(structure_detection="manual", equality=ocp.equality, print_time=False,
+                    error_on_fail=False,
+                    fatrop={"print_level": 0, "tol": o.tol, "max_iter": o.max_iter,
+                            **o.extra})
+        self._solver = ca.nlpsol("platoon_fatrop", "fatrop", ocp.nlp, opts)
+        self.build_time_s = time.perf_counter() - t0
+
+    def solve(self, x_init: np.ndarray, horizon_s: float, v_star_mps: float,
+              w0: np.ndarray, lam_x0: np.ndarray | None = None,
+              lam_g0: np.ndarray | None = None, *,
+              ahead: tuple[np.ndarray, np.ndarray] | None = None) -> SolveResult:
+        ocp = self.ocp
+        lbx, ubx = ocp.bounds(x_init)
+        p = ocp.parameters(horizon_s, v_star_mps, ahead)
+        w0 = np.clip(np.asarray(w0, float), lbx, ubx)
+        t0 = time.perf_counter()
+        try:
+            sol = self._solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=ocp.lbg, ubg=ocp.ubg)
+            stats = self._solver.stats()
+            ok_flag = bool(stats.get("success", False))
+            status = "Solve_Succeeded" if ok_flag else f"fatrop:{stats.get('return_status')}"
+            iters = int(stats.get("iter_count", -1))
+            t_solver = float(stats.get("t_wall_total", np.nan))
+            w = np.asarray(sol["x"]).reshape(-1)
+            lam_x = np.asarray(sol["lam_x"]).reshape(-1)
+            lam_g = np.asarray(sol["lam_g"]).reshape(-1)
+            f = float(sol["f"])
+        except Exception as exc:  # noqa: BLE001 - a solver crash becomes a status
+            log.warning("fatrop raised %s: %s", type(exc).__name__, exc)
+            status, iters, t_solver = f"exception:{type(exc).__name__}", -1, np.nan
+            w, lam_x, lam_g, f = w0, np.zeros_like(w0), np.zeros(ocp.layout.n_g), np.nan
+        wall = time.perf_counter() - t0
+        ok = status in SUCCESS_STATUSES and bool(np.all(np.isfinite(w)))
+        return SolveResult(w, lam_x, lam_g, f, status, ok, iters, wall, t_solver,
+                           lam_x0 is not None)
+
+
+def make_backend(model, ocp_options, solver_options: SolverOptions):
+    """OCP and back-end for a model: the transcription from ``ocp_options.transcription``; fatrop
+    needs a stage-wise layout, so collocation is then laid out by
+    :class:`~cloud_coordinator.shooting.StagewiseCollocationOCP`."""
+    from .shooting import ShootingOCP, StagewiseCollocationOCP
+
+    if ocp_options.transcription == "multiple_shooting":
+        ocp = ShootingOCP(model, ocp_options)
+    elif solver_options.backend == "fatrop":
+        ocp = StagewiseCollocationOCP(model, ocp_options)
+    else:
+        ocp = PlatoonOCP(model, ocp_options)
+    if solver_options.backend == "fatrop":
+        return FatropBackend(ocp, solver_options)
+    return IpoptBackend(ocp, solver_options)

@@ -1,0 +1,346 @@
+"""Stage-wise multiple-shooting transcription of the platoon OCP (for fatrop, or IPOPT).
+
+Same problem as :class:`~cloud_coordinator.ocp.PlatoonOCP` (cost, soft families, hard bounds,
+parameters, initial guess and checks are inherited); only the transcription differs:
+
+* one explicit RK4 interval map per interval (``OcpOptions.shooting_substeps`` equal sub-steps,
+  controls held), with the smoothed fuel rate integrated as an extra RK4 quadrature state;
+* the stage state is ``z_k = [X_k, U_{k-1}]`` (the previous control is carried so that the jerk
+  regularisation stays stage-wise), stage controls ``[U_k, S_k]`` (CAV accelerations, then the
+  slacks of node k: none at node 0, no U at node N);
+* decision vector ``z_0, u_0, z_1, u_1, ..., z_N, u_N``; constraints stage by stage: the
+  gap-closing ``z_{k+1} - [F(X_k, U_k), U_k] = 0`` then the soft path rows of node k.
+
+This is the layout fatrop's Riccati-based interior-point method needs (per-stage sizes are
+given to it explicitly, :meth:`ShootingOCP.fatrop_structure`); the KKT cost per iteration is then
+linear in N and cubic in the stage size, instead of MUMPS' general sparse factorisation.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from .dynamics import PlatoonModel
+from .ocp import OcpLayout, OcpOptions, OcpTrajectory, PlatoonOCP, _Block, _collocation_matrices
+
+
+class ShootingOCP(PlatoonOCP):
+    """The platoon OCP by multiple shooting; see the module docstring."""
+
+    def __init__(self, model: PlatoonModel, options: OcpOptions | None = None) -> None:
+        super().__init__(model, options)
+
+    def interval_map(self) -> ca.Function:
+        """``F(X, U, dt) -> (X_next, fuel_mL)``: RK4 with the smoothed fuel rate as quadrature."""
+        mdl, opt = self.model, self.options
+        X, U = ca.SX.sym("X", mdl.n_states), ca.SX.sym("U", mdl.n_controls)
+        dt = ca.SX.sym("dt")
+        q = opt.shooting_substeps
+        h = dt / q
+        eps, eps_a = opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel
+        ode = mdl.ode
+
+        def f(x):
+            return ode(x, U), mdl.fuel_rate(x, U, eps, eps_a)
+
+        xk, fuel = X, 0
+        for _ in range(q):
+            k1, r1 = f(xk)
+            k2, r2 = f(xk + h / 2 * k1)
+            k3, r3 = f(xk + h / 2 * k2)
+            k4, r4 = f(xk + h * k3)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            fuel = fuel + h / 6 * (r1 + 2 * r2 + 2 * r3 + r4)
+        return ca.Function("platoon_shoot", [X, U, dt], [xk, fuel], ["X", "U", "dt"],
+                           ["X_next", "fuel"])
+
+    def _build(self) -> None:
+        mdl, opt, prm = self.model, self.options, self.params
+        N, nx, nu = opt.n_intervals, mdl.n_states, mdl.n_controls
+        m = mdl.n_vehicles
+        fams = self._families()
+        F = self.interval_map()
+        sym = ca.MX if opt.shooting_symbolic == "MX" else ca.SX
+        # the soft rows of one node as a Function of (X, slacks, ahead rear, ahead speed)
+        Xs, Ss = ca.SX.sym("X", nx), ca.SX.sym("S", sum(fams.values()))
+        ar, av = ca.SX.sym("ar"), ca.SX.sym("av")
+        S_sx, off = {}, 0
+        for fam_name, size in fams.items():
+            S_sx[fam_name] = Ss[off:off + size]
+            off += size
+        rows_sx = self.node_rows(Xs, S_sx, ar, av)
+        node_fn = ca.Function("platoon_node", [Xs, Ss, ar, av],
+                              [ca.vertcat(*[r[0] for r in rows_sx])])
+        node_lo, node_hi = [], []
+        for expr, lo, hi in rows_sx:
+            node_lo.extend(np.broadcast_to(lo, (expr.shape[0],)).tolist())
+            node_hi.extend(np.broadcast_to(hi, (expr.shape[0],)).tolist())
+        P = sym.sym("P", 5 + 2 * (N + 1))
+        dt, v_star, w1, w2, w3 = P[0], P[1], P[2], P[3], P[4]
+        ahead_rear, ahead_speed = P[5:6 + N], P[6 + N:7 + 2 * N]
+        lay = OcpLayout(s={k: [] for k in fams})
+        self._uprev: list[_Block] = []
+        w, g, lbg, ubg = [], [], [], []
+        nx_stage, nu_stage, ng_stage = [], [], []
+        pos = 0
+
+        def new_var(name: str, size: int):
+            nonlocal pos
+            var = sym.sym(name, size)
+            pos += size
+            w.append(var)
+            return var
+
+        def add_rows(rows) -> int:
+            count = 0
+            for expr, lo, hi in rows:
+                size = expr.shape[0]
+                g.append(expr)
+                lbg.extend(np.broadcast_to(np.asarray(lo, float), (size,)).tolist())
+                ubg.extend(np.broadcast_to(np.asarray(hi, float), (size,)).tolist())
+                count += size
+            return count
+
+        fuel = penalty = reg = 0
+        Xk = new_var("X_0", nx)
+        lay.x.append(_Block(pos - nx, nx))
+        Up = new_var("Uprev_0", nu)
+        self._uprev.append(_Block(pos - nu, nu))
+        for k in range(N + 1):
+            nx_stage.append(nx + nu)
+            n_u = 0
+            Uk = None
+            if k < N:
+                Uk = new_var(f"U_{k}", nu)
+                lay.u.append(_Block(pos - nu, nu))
+                n_u += nu
+                reg = reg + opt.accel_reg * dt * ca.sumsqr(Uk)
+                if k > 0:
+                    reg = reg + opt.jerk_reg * ca.sumsqr(Uk - Up)
+            S = []
+            if k > 0:
+                for fam_name, size in fams.items():
+                    Sf = new_var(f"S_{fam_name}_{k}", size)
+                    S.append(Sf)
+                    lay.s[fam_name].append(_Block(pos - size, size))
+                    n_u += size
+                    penalty = penalty + opt.rho(fam_name) * ca.sum1(Sf) \
+                        + opt.rho_quadratic * ca.sumsqr(Sf)
+            nu_stage.append(n_u)
+            if k < N:
+                Xn_expr, fuel_k = F(Xk, Uk, dt)
+                fuel = fuel + fuel_k
+                Xn = new_var(f"X_{k + 1}", nx)
+                lay.x.append(_Block(pos - nx, nx))
+                Upn = new_var(f"Uprev_{k + 1}", nu)
+                self._uprev.append(_Block(pos - nu, nu))
+                add_rows([(ca.vertcat(Xn - Xn_expr, Upn - Uk), 0.0, 0.0)])
+            rows = [] if k == 0 else [
+                (node_fn(Xk, ca.vertcat(*S), ahead_rear[k], ahead_speed[k]), node_lo, node_hi)]
+            ng_stage.append(add_rows(rows))
+            if k < N:
+                Xk, Up = Xn, Upn
+        xN, vN = Xk[:m], Xk[m:]
+        term_pos = w1 * xN[0] ** 2
+        term_speed = w2 * ca.sumsqr(vN - v_star)
+        term_gap = w3 * (xN[0] - xN[m - 1]) ** 2 if mdl.has_trailing else sym(0)
+        J = term_pos + term_speed + term_gap + fuel + penalty + reg
+        lay.n_w, lay.n_g = pos, len(lbg)
+        lay.z = [[] for _ in range(N)]
+        self.layout = lay
+        self._w = ca.vertcat(*w)
+        self._p = P
+        self._g = ca.vertcat(*g)
+        self._f = J / opt.cost_scale
+        self._lbg = np.array(lbg, float)
+        self._ubg = np.array(ubg, float)
+        self._structure = {"N": N, "nx": nx_stage, "nu": nu_stage, "ng": ng_stage}
+        self.terms_function = ca.Function(
+            "ocp_terms", [self._w, P], [term_pos, term_speed, term_gap, fuel, penalty, reg],
+            ["w", "p"], ["terminal_position", "terminal_speed", "terminal_gap", "fuel_ml",
+                         "penalty", "regularisation"])
+        self.tau = np.array([0.0, 1.0])
+        self.step_function = mdl.integrator(opt.rollout_substeps, None)
+        self.families = fams
+
+    # --- structure and vectors ---------------------------------------------------------------
+    def fatrop_structure(self) -> dict:
+        """``{"N", "nx", "nu", "ng"}`` per stage (lists of length N+1) for fatrop's manual mode."""
+        s = self._structure
+        return {"N": s["N"], "nx": list(s["nx"]), "nu": list(s["nu"]), "ng": list(s["ng"])}
+
+    @property
+    def equality(self) -> list[bool]:
+        return [bool(lo == hi) for lo, hi in zip(self._lbg, self._ubg)]
+
+    def bounds(self, x_init: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lbx, ubx = PlatoonOCP.bounds(self, x_init)
+        b0 = self._uprev[0]
+        lbx[b0.start:b0.start + b0.size] = 0.0       # no jerk term at k = 0: fix the carry
+        ubx[b0.start:b0.start + b0.size] = 0.0
+        return lbx, ubx
+
+    def pack(self, traj: OcpTrajectory) -> np.ndarray:
+        lay = self.layout
+        w = np.zeros(lay.n_w)
+        for k, blk in enumerate(lay.x):
+            w[blk.start:blk.start + blk.size] = traj.states[k]
+        for k, blk in enumerate(lay.u):
+            w[blk.start:blk.start + blk.size] = traj.controls[k]
+        for k, blk in enumerate(self._uprev[1:]):
+            w[blk.start:blk.start + blk.size] = traj.controls[k]
+        for fam, blks in lay.s.items():
+            for k, blk in enumerate(blks):
+                w[blk.start:blk.start + blk.size] = traj.slacks[fam][k]
+        return w
+
+    def unpack(self, w: np.ndarray) -> OcpTrajectory:
+        lay = self.layout
+        w = np.asarray(w, float).reshape(-1)
+        states = np.array([blk.take(w) for blk in lay.x])
+        controls = np.array([blk.take(w) for blk in lay.u])
+        slacks = {fam: np.array([blk.take(w) for blk in blks]) for fam, blks in lay.s.items()}
+        return OcpTrajectory(states, controls, slacks, None)
+
+
+class StagewiseCollocationOCP(PlatoonOCP):
+    """Radau collocation laid out stage-wise for fatrop (same NLP as :class:`PlatoonOCP`).
+
+    Stage k: state ``z_k = [X_k, U_{k-1}]``; controls ``[U_k, Z_k1 .. Z_kd, S_k]`` (the
+    collocation states of interval k, the last one being the end point, then the slacks of
+    node k); gap-closing ``z_{k+1} - [Z_kd, U_k] = 0``; path rows: the collocation equations of
+    interval k, then the soft rows of node k. Stage N: ``z_N`` and ``S_N``, the soft rows of N.
+    """
+
+    def _build(self) -> None:
+        mdl, opt, prm = self.model, self.options, self.params
+        N, nx, nu, m = opt.n_intervals, mdl.n_states, mdl.n_controls, mdl.n_vehicles
+        d = opt.collocation_degree
+        fams = self._families()
+        tau = [0.0] + list(ca.collocation_points(d, "radau"))
+        C, B = _collocation_matrices(tau)
+        ode = mdl.ode
+        P = ca.SX.sym("P", 5 + 2 * (N + 1))
+        dt, v_star, w1, w2, w3 = P[0], P[1], P[2], P[3], P[4]
+        ahead_rear, ahead_speed = P[5:6 + N], P[6 + N:7 + 2 * N]
+        eps, eps_a = opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel
+        lay = OcpLayout(s={k: [] for k in fams})
+        self._uprev: list[_Block] = []
+        self._zend: list[_Block] = []
+        w, g, lbg, ubg = [], [], [], []
+        nx_stage, nu_stage, ng_stage = [], [], []
+        pos = 0
+
+        def new_var(name: str, size: int):
+            nonlocal pos
+            var = ca.SX.sym(name, size)
+            pos += size
+            w.append(var)
+            return var, _Block(pos - size, size)
+
+        def add_rows(rows) -> int:
+            count = 0
+            for expr, lo, hi in rows:
+                size = expr.shape[0]
+                g.append(expr)
+                lbg.extend(np.broadcast_to(np.asarray(lo, float), (size,)).tolist())
+                ubg.extend(np.broadcast_to(np.asarray(hi, float), (size,)).tolist())
+                count += size
+            return count
+
+        fuel = penalty = reg = 0
+        Xk, blk = new_var("X_0", nx)
+        lay.x.append(blk)
+        Up, blk = new_var("Uprev_0", nu)
+        self._uprev.append(blk)
+        for k in range(N + 1):
+            nx_stage.append(nx + nu)
+            n_u = 0
+            path = []
+            if k < N:
+                Uk, blk = new_var(f"U_{k}", nu)
+                lay.u.append(blk)
+                n_u += nu
+                reg = reg + opt.accel_reg * dt * ca.sumsqr(Uk)
+                if k > 0:
+                    reg = reg + opt.jerk_reg * ca.sumsqr(Uk - Up)
+                Z, zblocks = [], []
+                for j in range(1, d + 1):
+                    Zj, blk = new_var(f"Z_{k}_{j}", nx)
+                    Z.append(Zj)
+                    zblocks.append(blk)
+                    n_u += nx
+                lay.z.append(zblocks[:-1])
+                self._zend.append(zblocks[-1])
+                pts = [Xk] + Z
+                for j in range(1, d + 1):
+                    xp = sum(C[r, j] * pts[r] for r in range(d + 1))
+                    path.append((xp - dt * ode(pts[j], Uk), 0.0, 0.0))
+                    fuel = fuel + dt * B[j] * mdl.fuel_rate(pts[j], Uk, eps, eps_a)
+            if k > 0:
+                S = {}
+                for fam_name, size in fams.items():
+                    S[fam_name], blk = new_var(f"S_{fam_name}_{k}", size)
+                    lay.s[fam_name].append(blk)
+                    n_u += size
+                    penalty = penalty + opt.rho(fam_name) * ca.sum1(S[fam_name]) \
+                        + opt.rho_quadratic * ca.sumsqr(S[fam_name])
+                path.extend(self.node_rows(Xk, S, ahead_rear[k], ahead_speed[k]))
+            nu_stage.append(n_u)
+            if k < N:
+                Xn, blk = new_var(f"X_{k + 1}", nx)
+                lay.x.append(blk)
+                Upn, blk = new_var(f"Uprev_{k + 1}", nu)
+                self._uprev.append(blk)
+                add_rows([(ca.vertcat(Xn - Z[-1], Upn - Uk), 0.0, 0.0)])
+            ng_stage.append(add_rows(path))
+            if k < N:
+                Xk, Up = Xn, Upn
+        xN, vN = Xk[:m], Xk[m:]
+        term_pos = w1 * xN[0] ** 2
+        term_speed = w2 * ca.sumsqr(vN - v_star)
+        term_gap = w3 * (xN[0] - xN[m - 1]) ** 2 if mdl.has_trailing else ca.SX(0)
+        J = term_pos + term_speed + term_gap + fuel + penalty + reg
+        lay.n_w, lay.n_g = pos, len(lbg)
+        self.layout = lay
+        self._w = ca.vertcat(*w)
+        self._p = P
+        self._g = ca.vertcat(*g)
+        self._f = J / opt.cost_scale
+        self._lbg = np.array(lbg, float)
+        self._ubg = np.array(ubg, float)
+        self._structure = {"N": N, "nx": nx_stage, "nu": nu_stage, "ng": ng_stage}
+        self.terms_function = ca.Function(
+            "ocp_terms", [self._w, P], [term_pos, term_speed, term_gap, fuel, penalty, reg],
+            ["w", "p"], ["terminal_position", "terminal_speed", "terminal_gap", "fuel_ml",
+                         "penalty", "regularisation"])
+        self.tau = np.array(tau)
+        self.step_function = mdl.integrator(opt.rollout_substeps, None)
+        self.families = fams
+
+    fatrop_structure = ShootingOCP.fatrop_structure
+    equality = ShootingOCP.equality
+    bounds = ShootingOCP.bounds
+
+    def pack(self, traj: OcpTrajectory) -> np.ndarray:
+        w = ShootingOCP.pack(self, traj)
+        for k, zblks in enumerate(self.layout.z):
+            for j, blk in enumerate(zblks):
+                if traj.inner is not None:
+                    val = traj.inner[k, j]
+                else:
+                    t = self.tau[j + 1]
+                    val = (1 - t) * traj.states[k] + t * traj.states[k + 1]
+                w[blk.start:blk.start + blk.size] = val
+        for k, blk in enumerate(self._zend):
+            w[blk.start:blk.start + blk.size] = traj.states[k + 1]
+        return w
+
+    def unpack(self, w: np.ndarray) -> OcpTrajectory:
+        tr = ShootingOCP.unpack(self, w)
+        w = np.asarray(w, float).reshape(-1)
+        d = self.options.collocation_degree
+        inner = np.array([[blk.take(w) for blk in zb] for zb in self.layout.z]).reshape(
+            len(self.layout.z), d - 1, self.model.n_states)
+        return OcpTrajectory(tr.states, tr.controls, tr.slacks, inner)

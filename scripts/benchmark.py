@@ -1,0 +1,288 @@
+#!/usr/bin/env python3
+"""Solver benchmark of the 1+n+1 platoon OCP: IPOPT (ours) vs fatrop vs a particle swarm.
+
+    python scripts/benchmark.py [--quick] [--out benchmark.json] [--overwrite]
+        [--n 2 4 10 20] [--horizons 15 25 40] [--repeats 3] [--pso-budget 60]
+        [--pso-particles 200] [--solvers ipopt fatrop] [--fatrop-max-n 10]
+
+Instances (paper-like, seeded): lead CAV 11.6 m/s x horizon before the stop line, headways
+U(19, 25) m, speeds U(9, 11) m/s, n HDVs and a trailing CAV; the signal turns green at
+t = horizon (so t_f - t_0 = horizon). For each solver, n and horizon, over ``--repeats`` seeds:
+
+* cold: ``Coordinator.plan`` from the roll-out guess (solver wall time, iterations);
+* warm: the MPC re-solve one node later, from the state the plan predicted, with the cold
+  plan's warm start (what the closed loop does every control step);
+* objective: the OCP's J (paper units: eq. 9 terminal terms + fuel [mL] + L1/quadratic
+  penalties + regularisation) and ``objective_common``, the same J evaluated by the particle
+  swarm's roll-out evaluator on the plan's controls (one scale for all solvers);
+* max_violation: the largest soft-constraint violation of the cold plan over all families.
+
+The particle swarm (the paper's solver family; own implementation, cloud_coordinator.pso)
+optimises the same control sequence with penalties for ``--pso-budget`` seconds on the seed-0
+instance of each n at the 25 s horizon (or the first horizon given).
+
+Writes a JSON file (``--out``, default ./benchmark.json; an existing file is kept unless
+``--overwrite``): ``{"schema", "created_utc", "config", "machine", "ocp": [...], "pso": [...]}``;
+other sections (e.g. "sim") can be added beside these. ``--quick`` (n = 2, 4; horizons 15, 25; one
+seed; PSO 2 s; fatrop for n = 2 only) finishes in well under a minute. Exit status 0 on success,
+2 for bad options or an existing output file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+SCHEMA = 1
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="benchmark.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="small run (< 1 min)")
+    p.add_argument("--out", default="benchmark.json", help="JSON output file")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.add_argument("--n", type=int, nargs="+", default=None, help="platoon sizes n")
+    p.add_argument("--horizons", type=float, nargs="+", default=None, help="t_f - t_0 [s]")
+    p.add_argument("--repeats", type=int, default=None, help="seeds per (solver, n, horizon)")
+    p.add_argument("--solvers", nargs="+", default=None, choices=["ipopt", "fatrop"])
+    p.add_argument("--fatrop-max-n", type=int, default=None, help="largest n solved by fatrop")
+    p.add_argument("--pso-budget", type=float, default=None, help="PSO wall-clock budget [s]")
+    p.add_argument("--pso-particles", type=int, default=200)
+    p.add_argument("--time-budget", type=float, default=300.0,
+                   help="per-solve limit [s] (a slower solve is reported as a fallback)")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def _config(args: argparse.Namespace) -> dict:
+    quick = args.quick
+    return {
+        "quick": quick,
+        "n": args.n or ([2, 4] if quick else [2, 4, 10, 20]),
+        "horizons_s": args.horizons or ([15.0, 25.0] if quick else [15.0, 25.0, 40.0]),
+        "repeats": args.repeats or (1 if quick else 3),
+        "solvers": args.solvers or ["ipopt", "fatrop"],
+        "fatrop_max_n": args.fatrop_max_n if args.fatrop_max_n is not None else (2 if quick else 10),
+        "pso_budget_s": args.pso_budget or (2.0 if quick else 60.0),
+        "pso_particles": args.pso_particles,
+        "time_budget_s": args.time_budget,
+    }
+
+
+def _machine() -> dict:
+    import casadi
+
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
+                                text=True, timeout=5).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    return {
+        "platform": platform.platform(), "cpu": cpu, "cpu_count": os.cpu_count(),
+        "load_average_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "python": platform.python_version(), "numpy": np.__version__,
+        "casadi": casadi.__version__, "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+        "git_commit": commit,
+    }
+
+
+def _instance(n: int, seed: int, horizon: float):
+    from cloud_coordinator.benchmark import paper_instance
+    from cloud_coordinator import SignalWindow
+
+    snap = paper_instance(n, seed, lead_x_m=-11.6 * horizon)
+    return snap, SignalWindow(horizon, horizon + 30.0, 90.0)
+
+
+def _advance(plan, snap, k: int):
+    from cloud_coordinator import PlatoonSnapshot, VehicleState
+
+    xs = [plan.lead_position[k], *plan.guided_positions[k], plan.trailing_position[k]]
+    vs = [plan.lead_speed[k], *plan.guided_speeds[k], plan.trailing_speed[k]]
+    veh = [VehicleState(v.vehicle_id, v.kind, float(x), float(max(s, 0.0)))
+           for v, x, s in zip(snap.vehicles, xs, vs)]
+    return PlatoonSnapshot(veh[0], tuple(veh[1:-1]), veh[-1])
+
+
+def _controls(plan) -> np.ndarray:
+    cols = [plan.lead_accel] + ([plan.trailing_accel] if plan.trailing_accel is not None else [])
+    return np.stack(cols, axis=1)
+
+
+def _coordinator(solver: str, time_budget: float):
+    from cloud_coordinator import Coordinator, CoordinatorOptions, Params, SolverOptions
+    from cloud_coordinator.ocp import OcpOptions
+
+    ocp = OcpOptions(transcription="multiple_shooting") if solver == "fatrop" else OcpOptions()
+    opts = CoordinatorOptions(ocp=ocp, time_budget_s=time_budget,
+                              solver=SolverOptions(backend=solver, max_wall_time_s=time_budget))
+    return Coordinator(Params(), "1+n+1", opts)
+
+
+def run_ocp(cfg: dict, log: logging.Logger) -> list[dict]:
+    from cloud_coordinator.pso import PenaltyObjective
+
+    rows = []
+    for solver in cfg["solvers"]:
+        coord = _coordinator(solver, cfg["time_budget_s"])
+        for n in cfg["n"]:
+            if solver == "fatrop" and n > cfg["fatrop_max_n"]:
+                continue
+            t0 = time.perf_counter()
+            coord.prepare([n])
+            build_s = time.perf_counter() - t0
+            backend, _ = coord.solver_for(coord.model_for(_instance(n, 0, 25.0)[0]))
+            for horizon in cfg["horizons_s"]:
+                runs = []
+                for seed in range(cfg["repeats"]):
+                    snap, signal = _instance(n, seed, horizon)
+                    cold = coord.plan(snap, signal, 0.0)
+                    dc = cold.diagnostics
+                    run = {"seed": seed, "cold_ms": 1e3 * dc.wall_time_s, "iterations": dc.iterations,
+                           "status": dc.status, "fallback": cold.fallback,
+                           "objective": float(sum(dc.objective_terms.values())) if dc.objective_terms else None,
+                           "max_violation": max(dc.violations.values(), default=0.0) if dc.violations else None,
+                           "violations": dict(dc.violations)}
+                    x0 = np.concatenate([snap.positions_m, snap.speeds_mps])
+                    evaluator = PenaltyObjective(backend.ocp, x0, horizon, coord.v_star)
+                    run["objective_common"] = float(evaluator(_controls(cold)[None])[0])
+                    if not cold.fallback:
+                        warm = coord.plan(_advance(cold, snap, 1), signal, float(cold.t_grid[1]),
+                                          warm_start=cold.warm_start)
+                        dw = warm.diagnostics
+                        run.update(warm_ms=1e3 * dw.wall_time_s, warm_iterations=dw.iterations,
+                                   warm_status=dw.status, warm_fallback=warm.fallback)
+                    runs.append(run)
+                    log.info("%s n=%d H=%.0f seed=%d: cold %.0f ms (%d it, %s), warm %s ms",
+                             solver, n, horizon, seed, run["cold_ms"], run["iterations"],
+                             run["status"], f"{run.get('warm_ms', float('nan')):.0f}")
+
+                def med(key):
+                    vals = [r[key] for r in runs if r.get(key) is not None]
+                    return float(statistics.median(vals)) if vals else None
+
+                rows.append({
+                    "solver": solver, "n": n, "horizon_s": horizon,
+                    "n_intervals": backend.ocp.options.n_intervals,
+                    "transcription": backend.ocp.options.transcription, "build_s": build_s,
+                    "cold_ms_median": med("cold_ms"), "warm_ms_median": med("warm_ms"),
+                    "iterations": med("iterations"), "warm_iterations": med("warm_iterations"),
+                    "objective": med("objective"), "objective_common": med("objective_common"),
+                    "max_violation": max((r["max_violation"] for r in runs
+                                          if r["max_violation"] is not None), default=None),
+                    "fallbacks": sum(bool(r["fallback"]) for r in runs), "runs": runs,
+                })
+    return rows
+
+
+def run_pso(cfg: dict, ocp_rows: list[dict], log: logging.Logger) -> list[dict]:
+    from cloud_coordinator.pso import PenaltyObjective, particle_swarm
+
+    horizon = 25.0 if 25.0 in cfg["horizons_s"] else cfg["horizons_s"][0]
+    coord = _coordinator("ipopt", cfg["time_budget_s"])
+    out = []
+    for n in cfg["n"]:
+        snap, _ = _instance(n, 0, horizon)
+        backend, _ = coord.solver_for(coord.model_for(snap))
+        ocp, prm = backend.ocp, coord.params
+        x0 = np.concatenate([snap.positions_m, snap.speeds_mps])
+        evaluator = PenaltyObjective(ocp, x0, horizon, coord.v_star)
+        guess = ocp.initial_guess(x0, horizon, coord.v_star).controls
+        res = particle_swarm(evaluator, prm.a_min_mps2, prm.a_max_mps2, cfg["pso_budget_s"],
+                             particles=cfg["pso_particles"], seed=0, init=guess)
+        terms = evaluator.terms(res.controls[None])
+        ref = next((r for r in ocp_rows if r["solver"] == "ipopt" and r["n"] == n
+                    and r["horizon_s"] == horizon), None)
+        ref_run = ref["runs"][0] if ref else None
+        out.append({
+            "n": n, "horizon_s": horizon, "budget_s": cfg["pso_budget_s"],
+            "particles": cfg["pso_particles"], "objective": res.objective,
+            "objective_terms": {k: float(v[0]) for k, v in terms.items()},
+            "iterations": res.iterations, "evaluations": res.evaluations,
+            "wall_s": res.wall_time_s, "guess_objective": float(evaluator(guess[None])[0]),
+            "ipopt_objective_common": ref_run["objective_common"] if ref_run else None,
+            "ipopt_cold_ms": ref_run["cold_ms"] if ref_run else None,
+        })
+        log.info("pso n=%d: %.6g after %d iterations (%.1f s)", n, res.objective, res.iterations,
+                 res.wall_time_s)
+    return out
+
+
+def _fmt(v, spec=".0f"):
+    return "-" if v is None else format(v, spec)
+
+
+def print_tables(ocp_rows: list[dict], pso_rows: list[dict]) -> None:
+    print(f"{'solver':<7} {'n':>3} {'H[s]':>5} {'build_s':>8} {'cold_ms':>9} {'it':>4} "
+          f"{'warm_ms':>8} {'wit':>4} {'objective':>12} {'obj_common':>12} {'max_viol':>9} fb")
+    for r in ocp_rows:
+        print(f"{r['solver']:<7} {r['n']:>3} {r['horizon_s']:>5.0f} {r['build_s']:>8.2f} "
+              f"{_fmt(r['cold_ms_median']):>9} {_fmt(r['iterations']):>4} "
+              f"{_fmt(r['warm_ms_median']):>8} {_fmt(r['warm_iterations']):>4} "
+              f"{_fmt(r['objective'], '.6g'):>12} {_fmt(r['objective_common'], '.6g'):>12} "
+              f"{_fmt(r['max_violation'], '.3f'):>9} {r['fallbacks']}")
+    print()
+    print(f"{'PSO':<7} {'n':>3} {'H[s]':>5} {'budget_s':>8} {'iters':>6} {'objective':>12} "
+          f"{'guess':>12} {'ipopt(common)':>14} {'ipopt_ms':>9}")
+    for r in pso_rows:
+        print(f"{'pso':<7} {r['n']:>3} {r['horizon_s']:>5.0f} {r['budget_s']:>8.1f} "
+              f"{r['iterations']:>6} {r['objective']:>12.6g} {r['guess_objective']:>12.6g} "
+              f"{_fmt(r['ipopt_objective_common'], '.6g'):>14} {_fmt(r['ipopt_cold_ms']):>9}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        stream=sys.stderr, format="%(message)s")
+    log = logging.getLogger("benchmark")
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        print(f"benchmark.py: {out} exists (use --overwrite to replace it)", file=sys.stderr)
+        return 2
+    cfg = _config(args)
+    if any(n < 0 for n in cfg["n"]) or any(h <= 0 for h in cfg["horizons_s"]) \
+            or cfg["repeats"] < 1 or cfg["pso_budget_s"] <= 0:
+        print("benchmark.py: n >= 0, horizons > 0, repeats >= 1, pso budget > 0 required",
+              file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    machine = _machine()
+    ocp_rows = run_ocp(cfg, log)
+    pso_rows = run_pso(cfg, ocp_rows, log)
+    machine["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    result = {"schema": SCHEMA, "created_utc": datetime.now(timezone.utc).isoformat(),
+              "config": cfg, "machine": machine, "ocp": ocp_rows, "pso": pso_rows,
+              "total_s": time.perf_counter() - t0}
+    print_tables(ocp_rows, pso_rows)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(result, indent=1, default=float))
+    tmp.replace(out)
+    print(f"\nwrote {out} ({result['total_s']:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

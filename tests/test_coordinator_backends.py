@@ -1,0 +1,107 @@
+"""Alternative transcriptions and back-ends (multiple shooting, fatrop), the particle-swarm
+baseline's evaluator, and scripts/benchmark.py's output guard. Real CasADi solves, small n."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cloud_coordinator import (
+    Coordinator, CoordinatorOptions, Params, PlatoonSnapshot, SignalWindow, SolverOptions,
+    VehicleState,
+)
+from cloud_coordinator.ocp import OcpOptions
+from cloud_coordinator.pso import PenaltyObjective, particle_swarm
+
+ROOT = Path(__file__).resolve().parent.parent
+PRM = Params()
+SIGNAL = SignalWindow(next_green_start_s=25.0, next_red_start_s=55.0, cycle_s=90.0)
+
+
+def instance(n, seed=0, lead_x=-290.0):
+    rng = np.random.default_rng(seed)
+    m = n + 2
+    x = lead_x - np.concatenate([[0.0], np.cumsum(rng.uniform(19.0, 25.0, m - 1))])
+    v = rng.uniform(9.0, 11.0, m)
+    veh = [VehicleState(f"veh{i}", "CAV" if i in (0, m - 1) else "HDV", float(x[i]), float(v[i]))
+           for i in range(m)]
+    return PlatoonSnapshot(veh[0], tuple(veh[1:-1]), veh[-1])
+
+
+def coordinator(backend="ipopt", transcription="collocation"):
+    return Coordinator(PRM, "1+n+1", CoordinatorOptions(
+        ocp=OcpOptions(transcription=transcription), time_budget_s=30.0,
+        solver=SolverOptions(backend=backend, max_wall_time_s=30.0)))
+
+
+@pytest.fixture(scope="module")
+def reference():
+    c = coordinator()
+    snap = instance(1)
+    return c, snap, c.plan(snap, SIGNAL, 0.0)
+
+
+@pytest.mark.parametrize("backend, transcription", [("ipopt", "multiple_shooting"),
+                                                     ("fatrop", "multiple_shooting")])
+def test_shooting_backends_agree_with_collocation(reference, backend, transcription):
+    _, snap, ref = reference
+    plan = coordinator(backend, transcription).plan(snap, SIGNAL, 0.0)
+    d = plan.diagnostics
+    assert not plan.fallback, d.fallback_reason
+    assert d.hard_violations["rollout_mismatch_m"] < 0.05     # RK4, 2 sub-steps vs 8
+    j_ref = sum(ref.diagnostics.objective_terms.values())
+    j = sum(d.objective_terms.values())
+    assert j == pytest.approx(j_ref, rel=0.02)
+    np.testing.assert_allclose(plan.lead_position, ref.lead_position, atol=0.5)
+    assert max(d.violations.values()) <= max(ref.diagnostics.violations.values()) + 0.05
+
+
+def test_options_validation():
+    with pytest.raises(ValueError, match="backend"):
+        SolverOptions(backend="snopt")
+    with pytest.raises(ValueError, match="transcription"):
+        OcpOptions(transcription="pseudospectral")
+    with pytest.raises(ValueError, match="shooting_symbolic"):
+        OcpOptions(shooting_symbolic="DM")
+
+
+def test_penalty_objective_matches_the_ocp_on_a_plan(reference):
+    c, snap, plan = reference
+    backend, _ = c.solver_for(c.model_for(snap))
+    x0 = np.concatenate([snap.positions_m, snap.speeds_mps])
+    ev = PenaltyObjective(backend.ocp, x0, 25.0, c.v_star)
+    U = np.stack([plan.lead_accel, plan.trailing_accel], axis=1)[None]
+    terms = ev.terms(U)
+    ocp_terms = plan.diagnostics.objective_terms
+    for key in ("terminal_position", "terminal_speed", "terminal_gap", "fuel_ml", "regularisation"):
+        assert terms[key][0] == pytest.approx(ocp_terms[key], rel=0.02, abs=1.0), key
+    assert terms["hard"][0] == 0.0
+    # the roll-out reproduces the plan's predicted states
+    xs, vs, _ = ev.rollout(U)
+    np.testing.assert_allclose(xs[0, :, 0], plan.lead_position, atol=1e-6)
+    np.testing.assert_allclose(vs[0, :, -1], plan.trailing_speed, atol=1e-6)
+
+
+def test_particle_swarm_improves_on_its_guess(reference):
+    c, snap, _ = reference
+    backend, _ = c.solver_for(c.model_for(snap))
+    x0 = np.concatenate([snap.positions_m, snap.speeds_mps])
+    ev = PenaltyObjective(backend.ocp, x0, 25.0, c.v_star)
+    guess = backend.ocp.initial_guess(x0, 25.0, c.v_star).controls
+    res = particle_swarm(ev, PRM.a_min_mps2, PRM.a_max_mps2, budget_s=30.0, particles=20,
+                         seed=1, init=guess, max_iterations=15)
+    assert res.iterations == 15 and res.controls.shape == guess.shape
+    assert res.objective <= float(ev(guess[None])[0])
+    assert np.all(res.controls >= PRM.a_min_mps2) and np.all(res.controls <= PRM.a_max_mps2)
+
+
+def test_benchmark_script_refuses_to_overwrite(tmp_path):
+    out = tmp_path / "benchmark.json"
+    out.write_text(json.dumps({"keep": True}))
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--quick",
+                           "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "exists" in proc.stderr
+    assert json.loads(out.read_text()) == {"keep": True}
