@@ -10,10 +10,12 @@ into the per-step controller:
    already in another active platoon are not taken. At most one new platoon per approach and step.
 2. **Signal.** The green windows of the lead's link are read from the traffic light's program
    (:func:`controller.signal.link_green_windows`, not a hard-coded cycle).
-3. **Platoon ahead.** The lead must not reach the stop line before the vehicle ahead of it has
-   crossed plus one equilibrium headway time d*/v*: the vehicle ahead's arrival is taken from the
-   predicted trajectory of its own platoon's plan when it has one (lead, guided or trailing), from
-   its speed otherwise; the green window handed to eq. 22 starts no earlier than that.
+3. **Platoon ahead.** The vehicle directly ahead of the lead is predicted: from its own platoon's
+   plan when it has one (planned CAV or predicted guided vehicle), otherwise by a simple model
+   (towards v*, held at the line until its green). The prediction goes to the OCP, which keeps the
+   lead at SUMO's Krauss safe gap behind it (a soft constraint), and the green window handed to
+   eq. 22 starts no earlier than its arrival plus one equilibrium headway time d*/v*, nor earlier
+   than the lead's own fastest arrival with a_max.
 4. **Plan** (eq. 8-22, :meth:`Coordinator.plan`), then each simulation step the controlled CAVs get
    ``setSpeed(plan speed at the end of the next step)`` with SUMO's checks on (speedMode 31); each
    step where SUMO overrode the command is counted by the actuator under the method's name.
@@ -56,7 +58,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Mapping
 
 import numpy as np
 
-from cloud_coordinator import Coordinator, SignalWindow, form_platoons
+from cloud_coordinator import AheadTrajectory, Coordinator, SignalWindow, form_platoons
 from cloud_coordinator.coordinator import CoordinatorOptions, Plan
 from cloud_coordinator.ocp import OcpOptions
 from cloud_coordinator.solvers import SolverOptions
@@ -145,18 +147,20 @@ def _window_for(windows: list[tuple[float, float]], earliest_s: float) -> tuple[
     return max(g, earliest_s), max(r, earliest_s + 1.0), len(windows) - 1
 
 
-def _arrival_from_plan(plan: Plan, vehicle_id: str) -> float | None:
-    """Predicted time [s] at which ``vehicle_id`` of ``plan`` reaches the stop line (x = 0)."""
+def _plan_arrays(plan: Plan, vehicle_id: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """(positions, speeds) of ``vehicle_id`` on ``plan.t_grid``: planned (CAVs) or predicted."""
     if vehicle_id == plan.lead_id:
-        x, v = plan.lead_position, plan.lead_speed
-    elif plan.trailing_id is not None and vehicle_id == plan.trailing_id:
-        x, v = plan.trailing_position, plan.trailing_speed
-    elif vehicle_id in plan.guided_ids:
+        return plan.lead_position, plan.lead_speed
+    if plan.trailing_id is not None and vehicle_id == plan.trailing_id:
+        return plan.trailing_position, plan.trailing_speed
+    if vehicle_id in plan.guided_ids:
         j = plan.guided_ids.index(vehicle_id)
-        x, v = plan.guided_positions[:, j], plan.guided_speeds[:, j]
-    else:
-        return None
-    t = plan.t_grid
+        return plan.guided_positions[:, j], plan.guided_speeds[:, j]
+    return None
+
+
+def _arrival_time(t: np.ndarray, x: np.ndarray, v: np.ndarray) -> float:
+    """First time [s] the trajectory reaches the stop line x = 0 (constant speed past the end)."""
     idx = np.nonzero(x >= 0.0)[0]
     if idx.size:
         k = int(idx[0])
@@ -164,8 +168,33 @@ def _arrival_from_plan(plan: Plan, vehicle_id: str) -> float | None:
             return float(t[0])
         frac = (0.0 - x[k - 1]) / max(x[k] - x[k - 1], 1e-9)
         return float(t[k - 1] + frac * (t[k] - t[k - 1]))
-    v_end = max(float(v[-1]), 0.5)
-    return float(t[-1] + (-float(x[-1])) / v_end)
+    return float(t[-1] + (-float(x[-1])) / max(float(v[-1]), 0.5))
+
+
+def _free_vehicle_prediction(t0: float, x0: float, v0: float, green_s: float, v_target: float,
+                             horizon_s: float, dt: float = 0.5, accel: float = 1.0,
+                             decel: float = 3.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A simple prediction of a vehicle no plan covers (t, x, v): it tends to ``v_target`` at
+    ``accel``, and stops (braking at most ``decel``) before the stop line until ``green_s``."""
+    n = int(math.ceil(horizon_s / dt)) + 1
+    t = t0 + dt * np.arange(n)
+    x = np.empty(n)
+    v = np.empty(n)
+    x[0], v[0] = x0, max(0.0, v0)
+    for k in range(1, n):
+        vk, xk = v[k - 1], x[k - 1]
+        a = float(np.clip((v_target - vk) / dt, -decel, accel))
+        if t[k - 1] < green_s and xk < 0.0:
+            room = max(-xk - 0.5, 0.0)                      # stop half a metre before the line
+            a = min(a, (math.sqrt(2.0 * decel * room) - vk) / dt)
+        vn = max(0.0, vk + a * dt)
+        xn = xk + 0.5 * (vk + vn) * dt
+        if t[k - 1] < green_s and xk < 0.0:
+            xn = min(xn, -0.5) if xk <= -0.5 else xk
+            if xn == xk:
+                vn = 0.0
+        x[k], v[k] = xn, vn
+    return t, x, v
 
 
 class PlatoonMethod(Method):
@@ -241,26 +270,37 @@ class PlatoonMethod(Method):
         return PlanVehicle(v.id, v.kind, -float(v.dist_to_stop_m), max(0.0, float(v.speed_mps)),
                            float(v.accel_mps2))
 
-    def _vehicle_ahead_arrival(self, snap: "Snapshot", lead: "VehicleState") -> float | None:
-        """Predicted stop-line arrival [s] of the vehicle directly ahead of the lead, if any."""
+    def _vehicle_ahead(self, snap: "Snapshot", lead: "VehicleState") -> "VehicleState | None":
         ahead = None
         for v in snap.approach_vehicles(lead.approach):
             if v.dist_to_stop_m < lead.dist_to_stop_m - 1e-6:
                 ahead = v          # sorted nearest first: keep the last one before the lead
             else:
                 break
+        return ahead
+
+    def _predict_ahead(self, snap: "Snapshot", lead: "VehicleState") -> AheadTrajectory | None:
+        """Predicted trajectory of the vehicle directly ahead of the lead on its approach.
+
+        From its own platoon's plan when one covers it (planned CAV or predicted guided vehicle);
+        otherwise :func:`_free_vehicle_prediction` towards v*, held at the line until its green.
+        """
+        ahead = self._vehicle_ahead(snap, lead)
         if ahead is None:
             return None
         owner = self.member_of.get(ahead.id)
         if owner is not None and owner in self.active and self.active[owner].following:
-            t = _arrival_from_plan(self.active[owner].plan, ahead.id)
-            if t is not None:
-                return t
-        # a free vehicle: at its speed, but no slower than v* and not before the next green
+            plan = self.active[owner].plan
+            arrays = _plan_arrays(plan, ahead.id)
+            if arrays is not None:
+                return AheadTrajectory(ahead.id, plan.t_grid, arrays[0], np.maximum(arrays[1], 0.0),
+                                       ahead.length_m)
         info = self.context.signal_windows(ahead.id) if self.context is not None else None
-        first_green = info.windows[0][0] if info is not None and info.windows else snap.time_s
-        return max(snap.time_s + ahead.dist_to_stop_m / max(ahead.speed_mps, self.coordinator.v_star),
-                   first_green)
+        green = info.windows[0][0] if info is not None and info.windows else snap.time_s
+        t, x, v = _free_vehicle_prediction(snap.time_s, -float(ahead.dist_to_stop_m), float(ahead.speed_mps),
+                                           green, self.coordinator.v_star,
+                                           self.coordinator.options.max_horizon_s)
+        return AheadTrajectory(ahead.id, t, x, v, ahead.length_m)
 
     def _form(self, snap: "Snapshot", lead: "VehicleState") -> tuple[Any, list[str]] | None:
         lane = [v for v in snap.approach_vehicles(lead.approach)
@@ -292,14 +332,15 @@ class PlatoonMethod(Method):
             return (-v0 + math.sqrt(v0 * v0 + 2.0 * a * d)) / a
         return (cap - v0) / a + (d - d_acc) / cap
 
-    def _signal_window(self, snap: "Snapshot", lead: "VehicleState") -> tuple[SignalWindow, float, float] | None:
+    def _signal_window(self, snap: "Snapshot", lead: "VehicleState",
+                       ahead: AheadTrajectory | None) -> tuple[SignalWindow, float, float] | None:
         info = self.context.signal_windows(lead.id) if self.context is not None else None
         if info is None or not info.windows:
             return None
         earliest = snap.time_s + self._earliest_arrival_s(lead)
-        ahead = self._vehicle_ahead_arrival(snap, lead)
         if ahead is not None:
-            earliest = max(earliest, ahead + self.ahead_gap_time_s)
+            arrival = _arrival_time(ahead.t_s, ahead.position_m, ahead.speed_mps)
+            earliest = max(earliest, arrival + self.ahead_gap_time_s)
         g, r, _k = _window_for(list(info.windows), earliest)
         now = snap.time_s
         if g <= now + 1e-9:
@@ -316,13 +357,14 @@ class PlatoonMethod(Method):
         if formed is None:
             return False
         psnap, _ = formed
-        sig = self._signal_window(snap, lead)
+        ahead = self._predict_ahead(snap, lead)
+        sig = self._signal_window(snap, lead, ahead)
         if sig is None:
             return False
         window, g, r = sig
         warm = previous.plan.warm_start if previous is not None and previous.following else None
         try:
-            plan = self.coordinator.plan(psnap, window, snap.time_s, warm_start=warm)
+            plan = self.coordinator.plan(psnap, window, snap.time_s, warm_start=warm, ahead=ahead)
         except Exception as exc:  # noqa: BLE001 - the coordinator should not raise; never into SUMO
             reason = f"exception:{type(exc).__name__}"
             log.warning("t=%.1f platoon %s: planning raised %s: %s; CAVs follow SUMO", snap.time_s,
