@@ -21,9 +21,16 @@ The particle swarm (the paper's solver family; own implementation, cloud_coordin
 optimises the same control sequence with penalties for ``--pso-budget`` seconds on the seed-0
 instance of each n at the 25 s horizon (or the first horizon given).
 
+Simulation (``controller.simbench``; skipped with ``--no-sim``): simulated seconds per wall
+second of a four-approach steady flow (500 veh/h per approach, MPR 0.5; one hour, 120 s with
+``--quick``) at 0.1 s steps for plain SUMO (same command line, no controller) and for ``none``,
+``1+n``, ``1+n+1`` and ``1+n+1`` with a 2 s receding horizon, one after another, each in a fresh
+process, with its ratio to plain SUMO and its peak resident memory; and the wall time of the same
+batch at ``--jobs 1`` and ``--jobs 2``.
+
 Writes a JSON file (``--out``, default ./benchmark.json; an existing file is kept unless
-``--overwrite``): ``{"schema", "created_utc", "config", "machine", "ocp": [...], "pso": [...]}``;
-other sections (e.g. "sim") can be added beside these. ``--quick`` (n = 2, 4; horizons 15, 25; one
+``--overwrite``): ``{"schema", "created_utc", "config", "machine", "ocp": [...], "pso": [...],
+"sim": {...}, "batch": {...}}``. ``--quick`` (n = 2, 4; horizons 15, 25; one
 seed; PSO 2 s; fatrop for n = 2 only) finishes in well under a minute. Exit status 0 on success,
 2 for bad options or an existing output file.
 """
@@ -65,6 +72,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--pso-particles", type=int, default=200)
     p.add_argument("--time-budget", type=float, default=300.0,
                    help="per-solve limit [s] (a slower solve is reported as a fallback)")
+    p.add_argument("--no-sim", action="store_true", help="skip the simulation benchmarks")
+    p.add_argument("--sim-end", type=float, default=None,
+                   help="simulated seconds of the throughput runs (default 3600, 120 with --quick)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -253,6 +263,32 @@ def print_tables(ocp_rows: list[dict], pso_rows: list[dict]) -> None:
               f"{_fmt(r['ipopt_objective_common'], '.6g'):>14} {_fmt(r['ipopt_cold_ms']):>9}")
 
 
+def run_sim(args: argparse.Namespace, log: logging.Logger) -> tuple[dict, dict]:
+    """Throughput against plain SUMO, peak memory and batch scaling (controller.simbench)."""
+    from controller.simbench import batch_scaling, simulation_throughput
+    end = args.sim_end if args.sim_end is not None else (120.0 if args.quick else 3600.0)
+    log.info("simulation throughput, %.0f s of demand", end)
+    sim = simulation_throughput(end_s=end)
+    log.info("batch scaling")
+    batch = batch_scaling(n_runs=2 if args.quick else 4, end_s=60.0 if args.quick else 300.0)
+    return sim, batch
+
+
+def print_sim(sim: dict, batch: dict) -> None:
+    d = sim["demand"]
+    print(f"\nsimulation: {d['kind']}, {d['veh_per_hour_per_approach']:.0f} veh/h per approach, "
+          f"{d['end_s']:.0f} s at {d['step_s']} s steps")
+    print(f"{'run':<16} {'wall_s':>8} {'sim_s/wall_s':>13} {'x plain':>8} {'peak_MB':>8} {'plans':>6} "
+          f"{'fallbacks':>9}")
+    for name, r in sim["runs"].items():
+        ratio = 1.0 if name == "plain_sumo" else sim["ratio_to_plain"][name]
+        print(f"{name:<16} {r['wall_s']:>8.1f} {r['sim_s_per_wall_s']:>13.1f} {ratio:>8.2f} "
+              f"{r['peak_rss_mb']:>8.0f} {_fmt(r.get('plans')):>6} {_fmt(r.get('fallbacks')):>9}")
+    print(f"batch of {batch['n_runs']} x {batch['end_s']:.0f} s ({batch['method']}): --jobs 1 "
+          f"{batch['jobs1_wall_s']:.1f} s, --jobs 2 {batch['jobs2_wall_s']:.1f} s "
+          f"(speed-up {batch['speedup_jobs2']:.2f})")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
@@ -272,11 +308,18 @@ def main(argv: list[str] | None = None) -> int:
     machine = _machine()
     ocp_rows = run_ocp(cfg, log)
     pso_rows = run_pso(cfg, ocp_rows, log)
+    sim = batch = None
+    if not args.no_sim:
+        sim, batch = run_sim(args, log)
     machine["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     result = {"schema": SCHEMA, "created_utc": datetime.now(timezone.utc).isoformat(),
               "config": cfg, "machine": machine, "ocp": ocp_rows, "pso": pso_rows,
               "total_s": time.perf_counter() - t0}
+    if sim is not None:
+        result["sim"], result["batch"] = sim, batch
     print_tables(ocp_rows, pso_rows)
+    if sim is not None:
+        print_sim(sim, batch)
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(json.dumps(result, indent=1, default=float))
     tmp.replace(out)

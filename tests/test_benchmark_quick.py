@@ -1,0 +1,35 @@
+"""scripts/benchmark.py --quick from a fresh process: solver and simulation sections (real CasADi, real SUMO)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_benchmark_quick_writes_all_sections(tmp_path):
+    out = tmp_path / "benchmark.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--quick", "--out", str(out)],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    data = json.loads(out.read_text())
+    for row in data["ocp"]:
+        for key in ("n", "horizon_s", "solver", "cold_ms_median", "warm_ms_median", "objective", "max_violation"):
+            assert key in row
+    assert {r["solver"] for r in data["ocp"]} >= {"ipopt"}
+    assert all(r["cold_ms_median"] > 0 for r in data["ocp"] if r["cold_ms_median"] is not None)
+    assert data["pso"] and all(r["objective"] > 0 for r in data["pso"])
+    sim = data["sim"]
+    assert sim["plain_sumo_sim_s_per_wall_s"] > 1.0          # faster than real time on any machine
+    assert set(sim["ratio_to_plain"]) == {"none", "1+n", "1+n+1", "1+n+1_receding"}
+    assert all(r > 0 for r in sim["ratio_to_plain"].values())
+    assert all(sim["runs"][m]["collisions"] == 0 for m in sim["ratio_to_plain"])
+    assert data["batch"]["jobs1_wall_s"] > 0 and data["batch"]["jobs2_wall_s"] > 0
+    assert "simulation:" in proc.stdout
+    # an existing file is kept
+    again = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--quick", "--out", str(out)],
+                           cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "exists" in again.stderr
