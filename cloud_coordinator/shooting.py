@@ -182,17 +182,9 @@ class ShootingOCP(PlatoonOCP):
         return lbx, ubx
 
     def pack(self, traj: OcpTrajectory) -> np.ndarray:
-        lay = self.layout
-        w = np.zeros(lay.n_w)
-        for k, blk in enumerate(lay.x):
-            w[blk.start:blk.start + blk.size] = traj.states[k]
-        for k, blk in enumerate(lay.u):
+        w = PlatoonOCP.pack(self, traj)          # states, controls, slacks
+        for k, blk in enumerate(self._uprev[1:]):  # the carried previous controls
             w[blk.start:blk.start + blk.size] = traj.controls[k]
-        for k, blk in enumerate(self._uprev[1:]):
-            w[blk.start:blk.start + blk.size] = traj.controls[k]
-        for fam, blks in lay.s.items():
-            for k, blk in enumerate(blks):
-                w[blk.start:blk.start + blk.size] = traj.slacks[fam][k]
         return w
 
     def unpack(self, w: np.ndarray) -> OcpTrajectory:
