@@ -36,7 +36,7 @@ SIM_METHODS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 _CHILD = r"""
-import json, resource, sys, time
+import json, sys, time
 sys.path.insert(0, {root!r})
 spec = json.loads({spec!r})
 t0 = time.perf_counter()
@@ -63,9 +63,9 @@ else:
     extra = {{"collisions": m["safety"]["collisions"], "plans": mm.get("plans"),
               "fallbacks": mm.get("fallbacks"), "solve_ms_median": mm.get("solve_ms_median")}}
 wall = time.perf_counter() - t0
-print("RESULT " + json.dumps({{"wall_s": wall, "sim_s": sim_s,
-                              "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-                              **extra}}))
+# VmHWM (this process image's peak resident set): ru_maxrss would carry the parent's peak over exec
+peak_kb = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+print("RESULT " + json.dumps({{"wall_s": wall, "sim_s": sim_s, "peak_rss_mb": peak_kb / 1024.0, **extra}}))
 """
 
 
