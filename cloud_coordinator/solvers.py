@@ -150,24 +150,32 @@ class IpoptBackend:
             args.update(lam_x0=lam_x0, lam_g0=lam_g0)
         else:
             solver = self._cold
-        t0 = time.perf_counter()
-        try:
-            sol = solver(**args)
-            stats = solver.stats()
-            status = str(stats.get("return_status", "unknown"))
-            iters = int(stats.get("iter_count", -1))
-            t_solver = float(stats.get("t_wall_total", np.nan))
-            w = np.asarray(sol["x"]).reshape(-1)
-            lam_x = np.asarray(sol["lam_x"]).reshape(-1)
-            lam_g = np.asarray(sol["lam_g"]).reshape(-1)
-            f = float(sol["f"])
-        except Exception as exc:  # noqa: BLE001 - a solver crash becomes a status
-            log.warning("IPOPT raised %s: %s", type(exc).__name__, exc)
-            status, iters, t_solver = f"exception:{type(exc).__name__}", -1, np.nan
-            w, lam_x, lam_g, f = w0, np.zeros_like(w0), np.zeros(ocp.layout.n_g), np.nan
-        wall = time.perf_counter() - t0
-        ok = status in SUCCESS_STATUSES and bool(np.all(np.isfinite(w)))
-        return SolveResult(w, lam_x, lam_g, f, status, ok, iters, wall, t_solver, warm)
+        return _run_nlpsol("IPOPT", solver, args, lambda st: str(st.get("return_status", "unknown")),
+                           ocp.layout.n_g, warm)
+
+
+def _run_nlpsol(name: str, solver: Any, args: dict[str, Any], status_of, n_g: int,
+                warm: bool) -> SolveResult:
+    """Call a CasADi nlpsol; a crash becomes an ``exception:<Type>`` status, never an exception."""
+    w0 = args["x0"]
+    t0 = time.perf_counter()
+    try:
+        sol = solver(**args)
+        stats = solver.stats()
+        status = status_of(stats)
+        iters = int(stats.get("iter_count", -1))
+        t_solver = float(stats.get("t_wall_total", np.nan))
+        w = np.asarray(sol["x"]).reshape(-1)
+        lam_x = np.asarray(sol["lam_x"]).reshape(-1)
+        lam_g = np.asarray(sol["lam_g"]).reshape(-1)
+        f = float(sol["f"])
+    except Exception as exc:  # noqa: BLE001 - a solver crash becomes a status
+        log.warning("%s raised %s: %s", name, type(exc).__name__, exc)
+        status, iters, t_solver = f"exception:{type(exc).__name__}", -1, np.nan
+        w, lam_x, lam_g, f = w0, np.zeros_like(w0), np.zeros(n_g), np.nan
+    wall = time.perf_counter() - t0
+    ok = status in SUCCESS_STATUSES and bool(np.all(np.isfinite(w)))
+    return SolveResult(w, lam_x, lam_g, f, status, ok, iters, wall, t_solver, warm)
 
 
 class FatropBackend:
@@ -203,26 +211,11 @@ class FatropBackend:
         lbx, ubx = ocp.bounds(x_init)
         p = ocp.parameters(horizon_s, v_star_mps, ahead)
         w0 = np.clip(np.asarray(w0, float), lbx, ubx)
-        t0 = time.perf_counter()
-        try:
-            sol = self._solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=ocp.lbg, ubg=ocp.ubg)
-            stats = self._solver.stats()
-            ok_flag = bool(stats.get("success", False))
-            status = "Solve_Succeeded" if ok_flag else f"fatrop:{stats.get('return_status')}"
-            iters = int(stats.get("iter_count", -1))
-            t_solver = float(stats.get("t_wall_total", np.nan))
-            w = np.asarray(sol["x"]).reshape(-1)
-            lam_x = np.asarray(sol["lam_x"]).reshape(-1)
-            lam_g = np.asarray(sol["lam_g"]).reshape(-1)
-            f = float(sol["f"])
-        except Exception as exc:  # noqa: BLE001 - a solver crash becomes a status
-            log.warning("fatrop raised %s: %s", type(exc).__name__, exc)
-            status, iters, t_solver = f"exception:{type(exc).__name__}", -1, np.nan
-            w, lam_x, lam_g, f = w0, np.zeros_like(w0), np.zeros(ocp.layout.n_g), np.nan
-        wall = time.perf_counter() - t0
-        ok = status in SUCCESS_STATUSES and bool(np.all(np.isfinite(w)))
-        return SolveResult(w, lam_x, lam_g, f, status, ok, iters, wall, t_solver,
-                           lam_x0 is not None)
+        args = dict(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=ocp.lbg, ubg=ocp.ubg)
+        return _run_nlpsol("fatrop", self._solver, args,
+                           lambda st: ("Solve_Succeeded" if st.get("success", False)
+                                       else f"fatrop:{st.get('return_status')}"),
+                           ocp.layout.n_g, lam_x0 is not None)
 
 
 def make_backend(model, ocp_options, solver_options: SolverOptions):
