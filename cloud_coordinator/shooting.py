@@ -141,28 +141,9 @@ class ShootingOCP(PlatoonOCP):
             ng_stage.append(add_rows(rows))
             if k < N:
                 Xk, Up = Xn, Upn
-        xN, vN = Xk[:m], Xk[m:]
-        term_pos = w1 * xN[0] ** 2
-        term_speed = w2 * ca.sumsqr(vN - v_star)
-        term_gap = w3 * (xN[0] - xN[m - 1]) ** 2 if mdl.has_trailing else sym(0)
-        J = term_pos + term_speed + term_gap + fuel + penalty + reg
-        lay.n_w, lay.n_g = pos, len(lbg)
         lay.z = [[] for _ in range(N)]
-        self.layout = lay
-        self._w = ca.vertcat(*w)
-        self._p = P
-        self._g = ca.vertcat(*g)
-        self._f = J / opt.cost_scale
-        self._lbg = np.array(lbg, float)
-        self._ubg = np.array(ubg, float)
-        self._structure = {"N": N, "nx": nx_stage, "nu": nu_stage, "ng": ng_stage}
-        self.terms_function = ca.Function(
-            "ocp_terms", [self._w, P], [term_pos, term_speed, term_gap, fuel, penalty, reg],
-            ["w", "p"], ["terminal_position", "terminal_speed", "terminal_gap", "fuel_ml",
-                         "penalty", "regularisation"])
-        self.tau = np.array([0.0, 1.0])
-        self.step_function = mdl.integrator(opt.rollout_substeps, None)
-        self.families = fams
+        _finish_stagewise(self, lay, Xk, P, w, g, lbg, ubg, fuel, penalty, reg, pos,
+                          {"N": N, "nx": nx_stage, "nu": nu_stage, "ng": ng_stage}, [0.0, 1.0], fams)
 
     # --- structure and vectors ---------------------------------------------------------------
     def fatrop_structure(self) -> dict:
@@ -289,27 +270,8 @@ class StagewiseCollocationOCP(PlatoonOCP):
             ng_stage.append(add_rows(path))
             if k < N:
                 Xk, Up = Xn, Upn
-        xN, vN = Xk[:m], Xk[m:]
-        term_pos = w1 * xN[0] ** 2
-        term_speed = w2 * ca.sumsqr(vN - v_star)
-        term_gap = w3 * (xN[0] - xN[m - 1]) ** 2 if mdl.has_trailing else ca.SX(0)
-        J = term_pos + term_speed + term_gap + fuel + penalty + reg
-        lay.n_w, lay.n_g = pos, len(lbg)
-        self.layout = lay
-        self._w = ca.vertcat(*w)
-        self._p = P
-        self._g = ca.vertcat(*g)
-        self._f = J / opt.cost_scale
-        self._lbg = np.array(lbg, float)
-        self._ubg = np.array(ubg, float)
-        self._structure = {"N": N, "nx": nx_stage, "nu": nu_stage, "ng": ng_stage}
-        self.terms_function = ca.Function(
-            "ocp_terms", [self._w, P], [term_pos, term_speed, term_gap, fuel, penalty, reg],
-            ["w", "p"], ["terminal_position", "terminal_speed", "terminal_gap", "fuel_ml",
-                         "penalty", "regularisation"])
-        self.tau = np.array(tau)
-        self.step_function = mdl.integrator(opt.rollout_substeps, None)
-        self.families = fams
+        _finish_stagewise(self, lay, Xk, P, w, g, lbg, ubg, fuel, penalty, reg, pos,
+                          {"N": N, "nx": nx_stage, "nu": nu_stage, "ng": ng_stage}, tau, fams)
 
     fatrop_structure = ShootingOCP.fatrop_structure
     equality = ShootingOCP.equality
@@ -336,3 +298,32 @@ class StagewiseCollocationOCP(PlatoonOCP):
         inner = np.array([[blk.take(w) for blk in zb] for zb in self.layout.z]).reshape(
             len(self.layout.z), d - 1, self.model.n_states)
         return OcpTrajectory(tr.states, tr.controls, tr.slacks, inner)
+
+
+def _finish_stagewise(ocp, lay, Xk, P, w, g, lbg, ubg, fuel, penalty, reg, n_w, structure, tau,
+                      families) -> None:
+    """Terminal cost (eq. 9) and the NLP pieces shared by both stage-wise layouts."""
+    mdl, opt = ocp.model, ocp.options
+    m = mdl.n_vehicles
+    v_star, w1, w2, w3 = P[1], P[2], P[3], P[4]
+    xN, vN = Xk[:m], Xk[m:]
+    term_pos = w1 * xN[0] ** 2
+    term_speed = w2 * ca.sumsqr(vN - v_star)
+    term_gap = w3 * (xN[0] - xN[m - 1]) ** 2 if mdl.has_trailing else 0 * xN[0]
+    J = term_pos + term_speed + term_gap + fuel + penalty + reg
+    lay.n_w, lay.n_g = n_w, len(lbg)
+    ocp.layout = lay
+    ocp._w = ca.vertcat(*w)
+    ocp._p = P
+    ocp._g = ca.vertcat(*g)
+    ocp._f = J / opt.cost_scale
+    ocp._lbg = np.array(lbg, float)
+    ocp._ubg = np.array(ubg, float)
+    ocp._structure = structure
+    ocp.terms_function = ca.Function(
+        "ocp_terms", [ocp._w, P], [term_pos, term_speed, term_gap, fuel, penalty, reg],
+        ["w", "p"], ["terminal_position", "terminal_speed", "terminal_gap", "fuel_ml",
+                     "penalty", "regularisation"])
+    ocp.tau = np.array(tau)
+    ocp.step_function = mdl.integrator(opt.rollout_substeps, None)
+    ocp.families = families
