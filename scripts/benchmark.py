@@ -28,6 +28,9 @@ second of a four-approach steady flow (500 veh/h per approach, MPR 0.5; one hour
 process, with its ratio to plain SUMO and its peak resident memory; and the wall time of the same
 batch at ``--jobs 1`` and ``--jobs 2``.
 
+``--no-ocp`` skips the solver part, ``--sim-methods`` picks the throughput runs (e.g. the
+one-hour runs without the hour-long receding-horizon run).
+
 Writes a JSON file (``--out``, default ./benchmark.json; an existing file is kept unless
 ``--overwrite``): ``{"schema", "created_utc", "config", "machine", "ocp": [...], "pso": [...],
 "sim": {...}, "batch": {...}}``. ``--quick`` (n = 2, 4; horizons 15, 25; one
@@ -73,6 +76,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--time-budget", type=float, default=300.0,
                    help="per-solve limit [s] (a slower solve is reported as a fallback)")
     p.add_argument("--no-sim", action="store_true", help="skip the simulation benchmarks")
+    p.add_argument("--no-ocp", action="store_true",
+                   help="skip the solver benchmarks (OCP and particle swarm)")
+    p.add_argument("--sim-methods", nargs="+", default=None,
+                   choices=["none", "1+n", "1+n+1", "1+n+1_receding"],
+                   help="runs of the throughput benchmark (default: all four)")
     p.add_argument("--sim-end", type=float, default=None,
                    help="simulated seconds of the throughput runs (default 3600, 120 with --quick)")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -268,7 +276,8 @@ def run_sim(args: argparse.Namespace, log: logging.Logger) -> tuple[dict, dict]:
     from controller.simbench import batch_scaling, simulation_throughput
     end = args.sim_end if args.sim_end is not None else (120.0 if args.quick else 3600.0)
     log.info("simulation throughput, %.0f s of demand", end)
-    sim = simulation_throughput(end_s=end)
+    from controller.simbench import SIM_METHODS
+    sim = simulation_throughput(end_s=end, methods=tuple(args.sim_methods or SIM_METHODS))
     log.info("batch scaling")
     batch = batch_scaling(n_runs=2 if args.quick else 4, end_s=60.0 if args.quick else 300.0)
     return sim, batch
@@ -306,8 +315,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     t0 = time.perf_counter()
     machine = _machine()
-    ocp_rows = run_ocp(cfg, log)
-    pso_rows = run_pso(cfg, ocp_rows, log)
+    ocp_rows = [] if args.no_ocp else run_ocp(cfg, log)
+    pso_rows = [] if args.no_ocp else run_pso(cfg, ocp_rows, log)
     sim = batch = None
     if not args.no_sim:
         sim, batch = run_sim(args, log)

@@ -33,3 +33,19 @@ def test_benchmark_quick_writes_all_sections(tmp_path):
     again = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--quick", "--out", str(out)],
                            cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert again.returncode == 2 and "exists" in again.stderr
+
+
+def test_benchmark_sim_only_runs_the_chosen_methods(tmp_path):
+    """--no-ocp skips the solver part; --sim-methods limits the throughput runs (real SUMO)."""
+    out = tmp_path / "sim.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--quick", "--no-ocp",
+                           "--sim-methods", "none", "--sim-end", "60", "--out", str(out)],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    data = json.loads(out.read_text())
+    assert data["ocp"] == [] and data["pso"] == []
+    sim = data["sim"]
+    assert set(sim["ratio_to_plain"]) == {"none"}
+    assert set(sim["runs"]) == {"plain_sumo", "none"}
+    assert sim["runs"]["none"]["sim_s"] == 60.0
+    assert sim["runs"]["none"]["collisions"] == 0
