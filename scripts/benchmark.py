@@ -58,6 +58,8 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
+from controller.simbench import SIM_METHODS  # noqa: E402  (light: no SUMO import)
+
 SCHEMA = 1
 
 
@@ -79,7 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-ocp", action="store_true",
                    help="skip the solver benchmarks (OCP and particle swarm)")
     p.add_argument("--sim-methods", nargs="+", default=None,
-                   choices=["none", "1+n", "1+n+1", "1+n+1_receding"],
+                   choices=list(SIM_METHODS),
                    help="runs of the throughput benchmark (default: all four)")
     p.add_argument("--sim-end", type=float, default=None,
                    help="simulated seconds of the throughput runs (default 3600, 120 with --quick)")
@@ -276,7 +278,6 @@ def run_sim(args: argparse.Namespace, log: logging.Logger) -> tuple[dict, dict]:
     from controller.simbench import batch_scaling, simulation_throughput
     end = args.sim_end if args.sim_end is not None else (120.0 if args.quick else 3600.0)
     log.info("simulation throughput, %.0f s of demand", end)
-    from controller.simbench import SIM_METHODS
     sim = simulation_throughput(end_s=end, methods=tuple(args.sim_methods or SIM_METHODS))
     log.info("batch scaling")
     batch = batch_scaling(n_runs=2 if args.quick else 4, end_s=60.0 if args.quick else 300.0)
@@ -326,7 +327,8 @@ def main(argv: list[str] | None = None) -> int:
               "total_s": time.perf_counter() - t0}
     if sim is not None:
         result["sim"], result["batch"] = sim, batch
-    print_tables(ocp_rows, pso_rows)
+    if ocp_rows or pso_rows:
+        print_tables(ocp_rows, pso_rows)
     if sim is not None:
         print_sim(sim, batch)
     tmp = out.with_name(out.name + ".tmp")
