@@ -111,6 +111,20 @@ class PlatoonModel:
         xdot = ca.vertcat(X[m:], *self.accelerations(X, U))
         return ca.Function("platoon_ode", [X, U], [xdot], ["X", "U"], ["Xdot"])
 
+    def fuel_function(self, smooth_eps: float | None,
+                      smooth_eps_accel: float | None = None) -> ca.Function:
+        """``L(X, U) -> fuel rate [mL/s]`` (:meth:`fuel_rate`) as an SX Function, cached per
+        smoothing. Calling it on symbols inlines the expression in C++, which builds an OCP's
+        graph several times faster than evaluating :meth:`fuel_rate` on symbols in Python."""
+        key = (smooth_eps, smooth_eps_accel)
+        cache = self.__dict__.setdefault("_fuel_functions", {})
+        if key not in cache:
+            X, U = self.symbols
+            cache[key] = ca.Function("platoon_fuel", [X, U],
+                                     [self.fuel_rate(X, U, smooth_eps, smooth_eps_accel)],
+                                     ["X", "U"], ["fuel_rate"])
+        return cache[key]
+
     @cached_property
     def accel_function(self) -> ca.Function:
         X, U = self.symbols
@@ -131,8 +145,9 @@ class PlatoonModel:
         xk = X
         fuel = 0
         f = self.ode
+        fuel_rate = self.fuel_function(smooth_eps)
         for _ in range(substeps):
-            fuel = fuel + h * self.fuel_rate(xk, U, smooth_eps)
+            fuel = fuel + h * fuel_rate(xk, U)
             k1 = f(xk, U)
             k2 = f(xk + h / 2 * k1, U)
             k3 = f(xk + h / 2 * k2, U)

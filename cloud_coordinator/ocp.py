@@ -225,7 +225,7 @@ class PlatoonOCP:
         tau = [0.0] + list(ca.collocation_points(d, "radau"))
         C, B = _collocation_matrices(tau)
         ode = mdl.ode
-        A = mdl.accel_function
+        fuel_rate = mdl.fuel_function(opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel)
         P = ca.SX.sym("P", 5 + 2 * (N + 1))
         dt, v_star, w1, w2, w3 = P[0], P[1], P[2], P[3], P[4]
         ahead_rear, ahead_speed = P[5:6 + N], P[6 + N:7 + 2 * N]
@@ -253,7 +253,6 @@ class PlatoonOCP:
             ncon += size
 
         L, dsafe, hc = prm.vehicle_length_m, prm.d_safe_m, prm.h_c_m
-        eps, eps_a = opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel
         inf = np.inf
         penalty = 0
         fuel = 0
@@ -282,7 +281,7 @@ class PlatoonOCP:
             for j in range(1, d + 1):
                 xp = sum(C[r, j] * pts[r] for r in range(d + 1))
                 add_con(xp - dt * ode(pts[j], Uk), 0.0, 0.0)
-                fuel = fuel + dt * B[j] * mdl.fuel_rate(pts[j], Uk, eps, eps_a)
+                fuel = fuel + dt * B[j] * fuel_rate(pts[j], Uk)
             Xk = Xn
             # path constraints at node k+1 (soft families)
             x, v = Xk[:m], Xk[m:]

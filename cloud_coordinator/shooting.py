@@ -38,11 +38,11 @@ class ShootingOCP(PlatoonOCP):
         dt = ca.SX.sym("dt")
         q = opt.shooting_substeps
         h = dt / q
-        eps, eps_a = opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel
         ode = mdl.ode
+        fuel_rate = mdl.fuel_function(opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel)
 
         def f(x):
-            return ode(x, U), mdl.fuel_rate(x, U, eps, eps_a)
+            return ode(x, U), fuel_rate(x, U)
 
         xk, fuel = X, 0
         for _ in range(q):
@@ -197,7 +197,7 @@ class StagewiseCollocationOCP(PlatoonOCP):
         P = ca.SX.sym("P", 5 + 2 * (N + 1))
         dt, v_star, w1, w2, w3 = P[0], P[1], P[2], P[3], P[4]
         ahead_rear, ahead_speed = P[5:6 + N], P[6 + N:7 + 2 * N]
-        eps, eps_a = opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel
+        fuel_rate = mdl.fuel_function(opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel)
         lay = OcpLayout(s={k: [] for k in fams})
         self._uprev: list[_Block] = []
         self._zend: list[_Block] = []
@@ -250,7 +250,7 @@ class StagewiseCollocationOCP(PlatoonOCP):
                 for j in range(1, d + 1):
                     xp = sum(C[r, j] * pts[r] for r in range(d + 1))
                     path.append((xp - dt * ode(pts[j], Uk), 0.0, 0.0))
-                    fuel = fuel + dt * B[j] * mdl.fuel_rate(pts[j], Uk, eps, eps_a)
+                    fuel = fuel + dt * B[j] * fuel_rate(pts[j], Uk)
             if k > 0:
                 S = {}
                 for fam_name, size in fams.items():

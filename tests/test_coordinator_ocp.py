@@ -233,3 +233,19 @@ def test_model_rk4_step_matches_fine_reference():
         a = np.asarray(step(a, u, 0.5)[0]).ravel()
         b = np.asarray(fine(b, u, 0.5)[0]).ravel()
     assert np.max(np.abs(a - b)) < 1e-2
+
+
+@pytest.mark.parametrize("n, trailing, eps", [(0, False, None), (3, True, 2.0)])
+def test_fuel_function_is_the_models_fuel_rate(n, trailing, eps):
+    """The SX Function the OCP builders call is the numpy/CasADi fuel_rate, value for value."""
+    mdl = PlatoonModel(n, trailing, Params())
+    rng = np.random.default_rng(4)
+    fn = mdl.fuel_function(eps, None if eps is None else 0.1)
+    assert fn is mdl.fuel_function(eps, None if eps is None else 0.1)   # cached
+    for _ in range(5):
+        m = mdl.n_vehicles
+        x = np.concatenate([-50.0 - 21.0 * np.arange(m) + rng.uniform(-3.0, 3.0, m),
+                            rng.uniform(0.0, 15.0, m)])
+        u = rng.uniform(-3.0, 2.0, mdl.n_controls)
+        want = float(mdl.fuel_rate(x, u, eps, None if eps is None else 0.1))
+        assert float(fn(x, u)) == pytest.approx(want, rel=1e-12, abs=1e-12)
