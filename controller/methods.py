@@ -55,6 +55,9 @@ class MethodContext:
     """vehicle id -> timing of its link at the controlled traffic light (None if none ahead)."""
     signal_windows: Callable[[str], "SignalInfo | None"] = lambda vid: None
     """vehicle id -> the coming green windows of its link at the controlled traffic light."""
+    output_dir: Path | None = None
+    """Folder of the run's outputs, for a method's own files (None when the plug-in runs in a
+    user's loop without ``output_dir``)."""
 
 
 class Method:

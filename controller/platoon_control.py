@@ -41,6 +41,12 @@ speed). A planner that raises is treated the same way (reason ``exception:<type>
 reaches the simulation loop as an exception. ``max_iter`` (IPOPT iterations, null = the solver's
 default) and ``time_budget_s`` bound a solve, e.g. ``max_iter: 0`` forces every solve to fail.
 
+**Recording.** ``record_problems: true`` writes every coordinator call's inputs (platoon, signal
+window, vehicle ahead, which earlier plan gave the warm start) and outcome to
+``plan_problems.jsonl`` in the run folder (:mod:`cloud_coordinator.problems`), so that the solver
+can be measured offline on the problems the closed loop posed
+(``python -m cloud_coordinator.benchmark --replay FILE``).
+
 ``glosa`` (:class:`GlosaMethod`) equips the CAVs with SUMO's built-in GLOSA device
 (``has.glosa.device`` on the CAV vTypes) and otherwise leaves them to SUMO: the baseline a SUMO
 user would reach for.
@@ -61,6 +67,7 @@ import numpy as np
 from cloud_coordinator import AheadTrajectory, Coordinator, SignalWindow, form_platoons
 from cloud_coordinator.coordinator import CoordinatorOptions, Plan
 from cloud_coordinator.ocp import OcpOptions
+from cloud_coordinator.problems import ProblemRecorder
 from cloud_coordinator.solvers import SolverOptions
 from cloud_coordinator.platoon import VehicleState as PlanVehicle
 
@@ -76,6 +83,9 @@ if TYPE_CHECKING:
 __all__ = ["PlatoonMethod", "OnePlusNPlusOne", "OnePlusN", "GlosaMethod", "PlatoonRecord"]
 
 log = logging.getLogger(__name__)
+
+#: file (in the run folder) of the plan problems recorded with the option ``record_problems``
+PROBLEMS_FILE = "plan_problems.jsonl"
 
 #: actuator source tag of BLOV commands for guided CAVs
 GUIDED_CAV_SOURCE = "blov_guided_cav"
@@ -217,6 +227,7 @@ class PlatoonMethod(Method):
         "ahead_gap_time_s": None,
         "members_lead_again": False,
         "max_iter": None,
+        "record_problems": False,
     }
 
     @classmethod
@@ -239,6 +250,9 @@ class PlatoonMethod(Method):
         if mi is not None and (not isinstance(mi, int) or isinstance(mi, bool) or mi < 0):
             raise ConfigError(f"method {self.name!r}: option 'max_iter' must be an integer >= 0 or null, "
                               f"got {mi!r}")
+        if not isinstance(opts["record_problems"], bool):
+            raise ConfigError(f"method {self.name!r}: option 'record_problems' must be true or false, "
+                              f"got {opts['record_problems']!r}")
         for key in ("max_guided", "min_guided", "max_retries"):
             if not isinstance(opts[key], int) or opts[key] < 0:
                 raise ConfigError(f"method {self.name!r}: option {key!r} must be an integer >= 0, "
@@ -260,6 +274,8 @@ class PlatoonMethod(Method):
                        "missed_window_replans": 0, "trailing_lost": 0, "lead_lost": 0,
                        "members_left": 0}
         self.fallback_reasons: dict[str, int] = {}
+        self.problem_recorder = (ProblemRecorder(self.coordinator) if opts["record_problems"]
+                                 else None)
         self._blov_params = params
         self._commanded: dict[str, tuple[_Active, Plan]] = {}
         self._to_release: set[str] = set()
@@ -365,6 +381,8 @@ class PlatoonMethod(Method):
         warm = previous.plan.warm_start if previous is not None and previous.following else None
         try:
             plan = self.coordinator.plan(psnap, window, snap.time_s, warm_start=warm, ahead=ahead)
+            if self.problem_recorder is not None:
+                self.problem_recorder.record(psnap, window, snap.time_s, warm, ahead, plan)
         except Exception as exc:  # noqa: BLE001 - the coordinator should not raise; never into SUMO
             reason = f"exception:{type(exc).__name__}"
             log.warning("t=%.1f platoon %s: planning raised %s: %s; CAVs follow SUMO", snap.time_s,
@@ -551,7 +569,17 @@ class PlatoonMethod(Method):
             act.record.plan_speed_error_mps.append(abs(v.speed_mps - plan.commanded_speed(vid, snap.time_s)))
         self._commanded = {}
 
+    def on_start(self, context) -> None:
+        super().on_start(context)
+        if self.problem_recorder is not None and context.output_dir is None:
+            raise ConfigError(f"method {self.name!r}: option 'record_problems' needs an output folder "
+                              "(ControllerListener(output_dir=...); runs of the runner have one)")
+
     def on_finish(self) -> dict[str, Any]:
+        if self.problem_recorder is not None and self.context is not None \
+                and self.context.output_dir is not None:
+            path = self.problem_recorder.write(Path(self.context.output_dir) / PROBLEMS_FILE)
+            log.info("wrote %d plan problems to %s", len(self.problem_recorder.problems), path)
         for act in list(self.active.values()):
             act.record.end_reason = act.record.end_reason or "run_ended"
         solve_ms = [s for r in self.records for s in r.solve_ms]
@@ -574,6 +602,8 @@ class PlatoonMethod(Method):
             "leads_arrived_in_window": sum(bool(a) for a in arrived),
             "leads_arrived": len(arrived),
             "platoons": rows,
+            **({} if self.problem_recorder is None else
+               {"plan_problems": len(self.problem_recorder.problems)}),
         }
 
 

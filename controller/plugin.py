@@ -56,6 +56,8 @@ class ControllerListener(traci.StepListener):
     cz_lane_change_mode: if set, SUMO laneChangeMode applied to every vehicle entering a CZ (e.g. 0 =
         no lane changes, the paper's assumption 3); SUMO's default 1621 is restored when it leaves.
     faults: fault injection settings (:mod:`controller.faults`), None for none.
+    output_dir: folder for a method's own output files (e.g. ``plan_problems.jsonl`` of the
+        platoon methods' ``record_problems`` option); None: such options are refused.
     """
 
     def __init__(self, sim: Any, zones: ZoneLayout | Any | str | Path, method: str | Method = "none",
@@ -63,8 +65,10 @@ class ControllerListener(traci.StepListener):
                  blov: bool = True, record: bool = True, neighbour_range_m: float = 150.0,
                  override_tol_mps: float = 1e-3, idle_speed_mps: float = 0.1, trace: bool = False,
                  cz_lane_change_mode: int | None = None,
-                 faults: Mapping[str, Any] | None = None) -> None:
+                 faults: Mapping[str, Any] | None = None,
+                 output_dir: str | Path | None = None) -> None:
         super().__init__()
+        self.output_dir = None if output_dir is None else Path(output_dir)
         self.sim = sim
         if isinstance(zones, (str, Path)):
             layout = ZoneLayout.from_json(zones)
@@ -105,7 +109,8 @@ class ControllerListener(traci.StepListener):
         tls = self.layout.tls_id
         context = MethodContext(self.params, self.layout, self.reader.step_length_s,
                                 lambda vid: vehicle_link_timing(self.sim, vid, tls),
-                                lambda vid: vehicle_green_windows(self.sim, vid, tls))
+                                lambda vid: vehicle_green_windows(self.sim, vid, tls),
+                                output_dir=self.output_dir)
         self.method.on_start(context)
         self._started = True
 

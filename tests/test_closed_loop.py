@@ -137,12 +137,14 @@ def test_controlled_platoons_idle_less_than_uncontrolled(runs):
 
 
 def test_receding_horizon_replans_with_warm_start(tmp_path):
+    """Receding horizon with warm starts; the recorded plan problems replay to the same solves."""
+    from cloud_coordinator.problems import coordinator_for, read_problems, replay
     from sumo_scenarios.demand import platoon_demand
 
     demand = platoon_demand(NET, tmp_path / "rh.rou.xml", size=5, mpr=0.5, seed=5, cycles=1,
                             approaches=["N", "E"], lead_offset_m=400.0)
     cfg = tmp_path / "rh.json"
-    cfg.write_text(json.dumps({"method_options": {"replan_period_s": 2.0}}))
+    cfg.write_text(json.dumps({"method_options": {"replan_period_s": 2.0, "record_problems": True}}))
     proc = _batch(["--scenario", "intersection", "--demand", str(demand), "--method", "1+n+1",
                    "--config", str(cfg), "--end", "120", "--out", str(tmp_path / "out")])
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -154,6 +156,16 @@ def test_receding_horizon_replans_with_warm_start(tmp_path):
     assert any(p["plans"] >= 3 for p in mm["platoons"])
     assert all(p["plan_speed_error_max_mps"] is None or p["plan_speed_error_max_mps"] < 0.02
                for p in mm["platoons"])
+    # every coordinator call was recorded, the replans with the plan that gave their warm start
+    header, problems = read_problems(tmp_path / "out" / "rh__1+n+1__seed1" / "plan_problems.jsonl")
+    assert header["method"] == "1+n+1" and header["options"]["time_budget_s"] == 10.0
+    assert len(problems) == mm["plan_problems"] == mm["plans"]
+    # replayed offline (no SUMO), the same inputs give the same solver runs (reproducibility)
+    results = replay(problems, coordinator_for(header))
+    assert [(r.status, r.iterations) for r in results] == \
+        [(p.recorded["status"], p.recorded["iterations"]) for p in problems]
+    assert [r.warm for r in results] == [p.recorded["warm_started"] for p in problems]
+    assert sum(r.warm for r in results) >= 3
 
 
 def test_users_own_network_with_mpr_runs_with_the_same_command(tmp_path):

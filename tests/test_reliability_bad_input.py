@@ -213,6 +213,8 @@ def _load_run_batch():
     ({"faults": {"lossy": 0.1}}, [], ["cfg.json", "unknown key 'lossy'"]),
     ({"method": "1+n+1", "method_options": {"time_budget_s": -1}}, [], ["cfg.json", "time_budget_s"]),
     ({"method": "1+n+1", "method_options": {"max_iter": -1}}, [], ["cfg.json", "max_iter"]),
+    ({"method": "1+n", "method_options": {"record_problems": "yes"}}, [],
+     ["cfg.json", "record_problems", "true or false"]),
     ({"method": "1+n+1", "method_options": {"horizon": 3}}, [], ["cfg.json", "unknown option 'horizon'"]),
 ])
 def test_cli_refuses_bad_options(tmp_path, capsys, good, config, extra, words):
