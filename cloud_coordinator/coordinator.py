@@ -104,7 +104,8 @@ class Diagnostics:
         wall_time_s: wall time of the solver call [s].
         solver_wall_time_s: the solver's own t_wall_total [s].
         total_time_s: wall time of the whole ``plan`` call [s] (guess, solve, checks).
-        build_time_s: time spent building a new OCP/solver in this call [s] (0 if cached).
+        build_time_s: time spent building a new OCP/solver in this call [s] (0 if cached;
+            includes the first warm-start instance of a back-end).
         warm_started: multipliers were passed to the solver.
         objective_terms: terminal_position, terminal_speed, terminal_gap (eq. 9 terms),
             fuel_ml (smoothed running cost), penalty (L1 slack penalties), regularisation.
@@ -310,8 +311,11 @@ class Coordinator:
                 lam_x, lam_g = warm_start.lam_x, warm_start.lam_g
             else:
                 guess = ocp.initial_guess(x_init, horizon, self.v_star, ahead_xv)
+            warm_built = getattr(backend, "warm_build_time_s", 0.0)
             res = backend.solve(x_init, horizon, self.v_star, ocp.pack(guess), lam_x, lam_g,
                                 ahead=ahead_xv)
+            # a back-end that built its warm-start instance in this call
+            build_time += getattr(backend, "warm_build_time_s", 0.0) - warm_built
             return self._finish(snapshot, model, ocp, res, x_init, t_grid, t_f, build_time,
                                 t_start, ahead, ahead_xv)
         except Exception as exc:  # noqa: BLE001 - never propagate into the simulation loop

@@ -93,8 +93,10 @@ class OcpSolver(Protocol):
 class IpoptBackend:
     """IPOPT (MUMPS, exact Hessian) on the SX-built NLP of an OCP; two nlpsol instances.
 
-    The cold instance starts from the given primal guess; the warm one (created on first use)
-    additionally takes multipliers (``warm_start_init_point``) and a small initial barrier.
+    The cold instance starts from the given primal guess; the warm one (created on first use,
+    from the cold one's derivative functions) additionally takes multipliers
+    (``warm_start_init_point``) and a small initial barrier. ``warm_build_time_s`` is the time
+    the warm instance took to build (0 until then).
     """
 
     def __init__(self, ocp: PlatoonOCP, options: SolverOptions | None = None) -> None:
@@ -104,6 +106,7 @@ class IpoptBackend:
         self._cold = self._make(warm=False)
         self._warm: ca.Function | None = None
         self.build_time_s = time.perf_counter() - t0
+        self.warm_build_time_s = 0.0
         log.debug("built IPOPT solver for n=%d trailing=%s in %.2f s", ocp.model.n_guided,
                   ocp.model.has_trailing, self.build_time_s)
 
@@ -127,7 +130,13 @@ class IpoptBackend:
                           "warm_start_bound_push": 1e-6, "warm_start_slack_bound_push": 1e-6,
                           "warm_start_mult_bound_push": 1e-6})
         ipopt.update(o.extra)
-        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+        opts: dict[str, Any] = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+        if warm and getattr(self, "_cold", None) is not None:
+            # the same NLP: hand over the cold instance's derivative functions instead of
+            # generating them again (measured at n = 10: 1.23 s -> 0.48 s for this build)
+            for option, name in (("grad_f", "nlp_grad_f"), ("jac_g", "nlp_jac_g"),
+                                 ("hess_lag", "nlp_hess_l")):
+                opts[option] = self._cold.get_function(name)
         return ca.nlpsol("platoon_ipopt_warm" if warm else "platoon_ipopt", "ipopt", self.ocp.nlp,
                          opts)
 
@@ -145,7 +154,9 @@ class IpoptBackend:
         args = dict(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=ocp.lbg, ubg=ocp.ubg)
         if warm:
             if self._warm is None:
+                t0 = time.perf_counter()
                 self._warm = self._make(warm=True)
+                self.warm_build_time_s = time.perf_counter() - t0
             solver = self._warm
             args.update(lam_x0=lam_x0, lam_g0=lam_g0)
         else:

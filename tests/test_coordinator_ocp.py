@@ -157,7 +157,8 @@ def test_warm_start_resolve(coord, plans):
     snap, plan = plans[10]
     again = coord.plan(snap, SIGNAL, 0.0, warm_start=plan.warm_start)
     d = again.diagnostics
-    assert not again.fallback and d.warm_started and d.build_time_s == 0.0
+    # the first warm solve of a structure builds its warm-start instance (and reports it)
+    assert not again.fallback and d.warm_started and d.build_time_s > 0.0
     assert d.iterations < plan.diagnostics.iterations
     np.testing.assert_allclose(again.lead_speed, plan.lead_speed, atol=0.05)
     # half a step later, from the predicted state (shrinking horizon, new grid)
@@ -171,6 +172,7 @@ def test_warm_start_resolve(coord, plans):
     t_now = float(plan.t_grid[k])
     later = coord.plan(snap2, SIGNAL, t_now, warm_start=plan.warm_start)
     assert not later.fallback and later.diagnostics.warm_started
+    assert later.diagnostics.build_time_s == 0.0
     assert later.t_f == pytest.approx(25.0, abs=1e-6)
 
 
