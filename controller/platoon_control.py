@@ -321,7 +321,9 @@ class PlatoonMethod(Method):
     def _form(self, snap: "Snapshot", lead: "VehicleState") -> tuple[Any, list[str]] | None:
         lane = [v for v in snap.approach_vehicles(lead.approach)
                 if v.dist_to_stop_m >= lead.dist_to_stop_m - 1e-6]
-        lane = [v for v in lane if v.id == lead.id or v.id not in self.member_of]
+        # vehicles of other platoons are not taken; this lead's own members are (a re-plan
+        # re-forms the platoon from them)
+        lane = [v for v in lane if v.id == lead.id or self.member_of.get(v.id, lead.id) == lead.id]
         if not lane or lane[0].id != lead.id:
             return None
         psnaps = form_platoons([self._plan_vehicle(v) for v in lane], self.coordinator_method,

@@ -160,6 +160,15 @@ def test_receding_horizon_replans_with_warm_start(tmp_path):
     header, problems = read_problems(tmp_path / "out" / "rh__1+n+1__seed1" / "plan_problems.jsonl")
     assert header["method"] == "1+n+1" and header["options"]["time_budget_s"] == 10.0
     assert len(problems) == mm["plan_problems"] == mm["plans"]
+    # a re-plan re-forms the platoon from its own members (none leave in this run), and a
+    # platoon whose members are unchanged is re-solved warm
+    replans = [p for p in problems if p.warm_from is not None]
+    assert replans
+    for p in replans:
+        before = problems[p.warm_from].snapshot.vehicle_ids
+        assert set(before) <= set(p.snapshot.vehicle_ids), (p.index, before, p.snapshot.vehicle_ids)
+        if before == p.snapshot.vehicle_ids:
+            assert p.recorded["warm_started"], p.index
     # replayed offline (no SUMO), the same inputs give the same solver runs (reproducibility)
     results = replay(problems, coordinator_for(header))
     assert [(r.status, r.iterations) for r in results] == \
