@@ -50,6 +50,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -192,6 +193,82 @@ class OcpTrajectory:
     inner: np.ndarray | None = None
 
 
+class NlpAssembly:
+    """Decision variables and constraint rows of an NLP under construction, in order.
+
+    Shared by the transcriptions (:class:`PlatoonOCP`, and the stage-wise layouts of
+    :mod:`.shooting`), which differ only in what they add and in which order.
+    """
+
+    def __init__(self, sym: Any = ca.SX) -> None:
+        self.sym = sym
+        self.w: list = []
+        self.g: list = []
+        self.lbg: list[float] = []
+        self.ubg: list[float] = []
+        self.n_w = 0
+
+    def var(self, name: str, size: int) -> tuple[Any, "_Block"]:
+        """A new block of ``size`` decision variables and its place in w."""
+        var = self.sym.sym(name, size)
+        blk = _Block(self.n_w, size)
+        self.n_w += size
+        self.w.append(var)
+        return var, blk
+
+    def rows(self, rows) -> int:
+        """Append constraint rows ``(expr, lower, upper)`` (bounds broadcast); returns the count."""
+        count = 0
+        for expr, lo, hi in rows:
+            size = expr.shape[0]
+            self.g.append(expr)
+            self.lbg.extend(np.broadcast_to(np.asarray(lo, float), (size,)).tolist())
+            self.ubg.extend(np.broadcast_to(np.asarray(hi, float), (size,)).tolist())
+            count += size
+        return count
+
+    def slacks(self, families: dict[str, int], node: int, layout: "OcpLayout",
+               options: OcpOptions) -> tuple[dict[str, Any], Any]:
+        """The slack blocks of one node (family -> symbol, recorded in ``layout.s``) and their
+        penalty: rho * sum(s) (exact L1) + rho_quadratic * sum(s^2)."""
+        S, penalty = {}, 0
+        for fam, size in families.items():
+            S[fam], blk = self.var(f"S_{fam}_{node}", size)
+            layout.s[fam].append(blk)
+            penalty = penalty + options.rho(fam) * ca.sum1(S[fam]) \
+                + options.rho_quadratic * ca.sumsqr(S[fam])
+        return S, penalty
+
+
+def finish_nlp(ocp: "PlatoonOCP", layout: "OcpLayout", nlp: NlpAssembly, xN_state, P, fuel,
+               penalty, reg, tau, families: dict[str, int]) -> None:
+    """Terminal cost (eq. 9), objective J / cost_scale, and the NLP pieces every transcription
+    stores on the OCP (``xN_state``: the symbol of X_N; ``P``: the parameter vector)."""
+    mdl, opt = ocp.model, ocp.options
+    m = mdl.n_vehicles
+    v_star, w1, w2, w3 = P[1], P[2], P[3], P[4]
+    xN, vN = xN_state[:m], xN_state[m:]
+    term_pos = w1 * xN[0] ** 2
+    term_speed = w2 * ca.sumsqr(vN - v_star)
+    term_gap = w3 * (xN[0] - xN[m - 1]) ** 2 if mdl.has_trailing else 0 * xN[0]
+    J = term_pos + term_speed + term_gap + fuel + penalty + reg
+    layout.n_w, layout.n_g = nlp.n_w, len(nlp.lbg)
+    ocp.layout = layout
+    ocp._w = ca.vertcat(*nlp.w)
+    ocp._p = P
+    ocp._g = ca.vertcat(*nlp.g)
+    ocp._f = J / opt.cost_scale
+    ocp._lbg = np.array(nlp.lbg, float)
+    ocp._ubg = np.array(nlp.ubg, float)
+    ocp.terms_function = ca.Function(
+        "ocp_terms", [ocp._w, P], [term_pos, term_speed, term_gap, fuel, penalty, reg],
+        ["w", "p"], ["terminal_position", "terminal_speed", "terminal_gap", "fuel_ml",
+                     "penalty", "regularisation"])
+    ocp.tau = np.array(tau)
+    ocp.step_function = mdl.integrator(opt.rollout_substeps, None)
+    ocp.families = families
+
+
 class PlatoonOCP:
     """Parametric NLP of one platoon structure; build once, solve many times.
 
@@ -218,8 +295,8 @@ class PlatoonOCP:
         return {k: v for k, v in fam.items() if v > 0}
 
     def _build(self) -> None:
-        mdl, opt, prm = self.model, self.options, self.params
-        N, nx, nu, m = opt.n_intervals, mdl.n_states, mdl.n_controls, mdl.n_vehicles
+        mdl, opt = self.model, self.options
+        N, nx, nu = opt.n_intervals, mdl.n_states, mdl.n_controls
         d = opt.collocation_degree
         fams = self._families()
         tau = [0.0] + list(ca.collocation_points(d, "radau"))
@@ -227,41 +304,16 @@ class PlatoonOCP:
         ode = mdl.ode
         fuel_rate = mdl.fuel_function(opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel)
         P = ca.SX.sym("P", 5 + 2 * (N + 1))
-        dt, v_star, w1, w2, w3 = P[0], P[1], P[2], P[3], P[4]
+        dt = P[0]
         ahead_rear, ahead_speed = P[5:6 + N], P[6 + N:7 + 2 * N]
-        margin = opt.safe_gap_margin_m
         lay = OcpLayout(s={k: [] for k in fams})
-        w, g, lbg, ubg = [], [], [], []
-        pos = 0
-
-        def new_var(name: str, size: int) -> tuple[ca.SX, _Block]:
-            nonlocal pos
-            var = ca.SX.sym(name, size)
-            blk = _Block(pos, size)
-            pos += size
-            w.append(var)
-            return var, blk
-
-        ncon = 0
-
-        def add_con(expr: ca.SX, lo: float | list, hi: float | list) -> None:
-            nonlocal ncon
-            size = expr.shape[0]
-            g.append(expr)
-            lbg.extend(np.broadcast_to(lo, (size,)).tolist())
-            ubg.extend(np.broadcast_to(hi, (size,)).tolist())
-            ncon += size
-
-        L, dsafe, hc = prm.vehicle_length_m, prm.d_safe_m, prm.h_c_m
-        inf = np.inf
-        penalty = 0
-        fuel = 0
-        reg = 0
-        Xk, blk = new_var("X_0", nx)
+        nlp = NlpAssembly()
+        penalty = fuel = reg = 0
+        Xk, blk = nlp.var("X_0", nx)
         lay.x.append(blk)
         Uprev = None
         for k in range(N):
-            Uk, blk = new_var(f"U_{k}", nu)
+            Uk, blk = nlp.var(f"U_{k}", nu)
             lay.u.append(blk)
             reg = reg + opt.accel_reg * dt * ca.sumsqr(Uk)
             if Uprev is not None:
@@ -270,49 +322,24 @@ class PlatoonOCP:
             Z = []
             zblocks = []
             for j in range(1, d):
-                Zj, blk = new_var(f"Z_{k}_{j}", nx)
+                Zj, blk = nlp.var(f"Z_{k}_{j}", nx)
                 Z.append(Zj)
                 zblocks.append(blk)
-            Xn, blk = new_var(f"X_{k + 1}", nx)
+            Xn, blk = nlp.var(f"X_{k + 1}", nx)
             Z.append(Xn)
             lay.z.append(zblocks)
             lay.x.append(blk)
             pts = [Xk] + Z
             for j in range(1, d + 1):
                 xp = sum(C[r, j] * pts[r] for r in range(d + 1))
-                add_con(xp - dt * ode(pts[j], Uk), 0.0, 0.0)
+                nlp.rows([(xp - dt * ode(pts[j], Uk), 0.0, 0.0)])
                 fuel = fuel + dt * B[j] * fuel_rate(pts[j], Uk)
             Xk = Xn
             # path constraints at node k+1 (soft families)
-            x, v = Xk[:m], Xk[m:]
-            S = {}
-            for fam_name, size in fams.items():
-                S[fam_name], blk = new_var(f"S_{fam_name}_{k + 1}", size)
-                lay.s[fam_name].append(blk)
-                penalty = penalty + opt.rho(fam_name) * ca.sum1(S[fam_name]) \
-                    + opt.rho_quadratic * ca.sumsqr(S[fam_name])
-            for expr, lo, hi in self.node_rows(Xk, S, ahead_rear[k + 1], ahead_speed[k + 1]):
-                add_con(expr, lo, hi)
-        xN, vN = Xk[:m], Xk[m:]
-        term_pos = w1 * xN[0] ** 2
-        term_speed = w2 * ca.sumsqr(vN - v_star)
-        term_gap = w3 * (xN[0] - xN[m - 1]) ** 2 if mdl.has_trailing else ca.SX(0)
-        J = term_pos + term_speed + term_gap + fuel + penalty + reg
-        self.layout = lay
-        lay.n_w, lay.n_g = pos, ncon
-        self._w = ca.vertcat(*w)
-        self._p = P
-        self._g = ca.vertcat(*g)
-        self._f = J / opt.cost_scale
-        self._lbg = np.array(lbg, float)
-        self._ubg = np.array(ubg, float)
-        self.terms_function = ca.Function(
-            "ocp_terms", [self._w, P], [term_pos, term_speed, term_gap, fuel, penalty, reg],
-            ["w", "p"], ["terminal_position", "terminal_speed", "terminal_gap", "fuel_ml",
-                         "penalty", "regularisation"])
-        self.tau = np.array(tau)
-        self.step_function = mdl.integrator(opt.rollout_substeps, None)
-        self.families = fams
+            S, pen = nlp.slacks(fams, k + 1, lay, opt)
+            penalty = penalty + pen
+            nlp.rows(self.node_rows(Xk, S, ahead_rear[k + 1], ahead_speed[k + 1]))
+        finish_nlp(self, lay, nlp, Xk, P, fuel, penalty, reg, tau, fams)
 
     def node_rows(self, Xk, S: dict, ahead_rear_k, ahead_speed_k) -> list[tuple]:
         """Soft path-constraint rows ``(expr, lower, upper)`` at one node: state ``Xk``, slacks

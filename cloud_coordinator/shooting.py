@@ -22,7 +22,8 @@ import casadi as ca
 import numpy as np
 
 from .dynamics import PlatoonModel
-from .ocp import OcpLayout, OcpOptions, OcpTrajectory, PlatoonOCP, _Block, _collocation_matrices
+from .ocp import (NlpAssembly, OcpLayout, OcpOptions, OcpTrajectory, PlatoonOCP, _Block,
+                  _collocation_matrices, finish_nlp)
 
 
 class ShootingOCP(PlatoonOCP):
@@ -56,9 +57,8 @@ class ShootingOCP(PlatoonOCP):
                            ["X_next", "fuel"])
 
     def _build(self) -> None:
-        mdl, opt, prm = self.model, self.options, self.params
+        mdl, opt = self.model, self.options
         N, nx, nu = opt.n_intervals, mdl.n_states, mdl.n_controls
-        m = mdl.n_vehicles
         fams = self._families()
         F = self.interval_map()
         sym = ca.MX if opt.shooting_symbolic == "MX" else ca.SX
@@ -77,73 +77,51 @@ class ShootingOCP(PlatoonOCP):
             node_lo.extend(np.broadcast_to(lo, (expr.shape[0],)).tolist())
             node_hi.extend(np.broadcast_to(hi, (expr.shape[0],)).tolist())
         P = sym.sym("P", 5 + 2 * (N + 1))
-        dt, v_star, w1, w2, w3 = P[0], P[1], P[2], P[3], P[4]
+        dt = P[0]
         ahead_rear, ahead_speed = P[5:6 + N], P[6 + N:7 + 2 * N]
         lay = OcpLayout(s={k: [] for k in fams})
         self._uprev: list[_Block] = []
-        w, g, lbg, ubg = [], [], [], []
+        nlp = NlpAssembly(sym)
         nx_stage, nu_stage, ng_stage = [], [], []
-        pos = 0
-
-        def new_var(name: str, size: int):
-            nonlocal pos
-            var = sym.sym(name, size)
-            pos += size
-            w.append(var)
-            return var
-
-        def add_rows(rows) -> int:
-            count = 0
-            for expr, lo, hi in rows:
-                size = expr.shape[0]
-                g.append(expr)
-                lbg.extend(np.broadcast_to(np.asarray(lo, float), (size,)).tolist())
-                ubg.extend(np.broadcast_to(np.asarray(hi, float), (size,)).tolist())
-                count += size
-            return count
-
         fuel = penalty = reg = 0
-        Xk = new_var("X_0", nx)
-        lay.x.append(_Block(pos - nx, nx))
-        Up = new_var("Uprev_0", nu)
-        self._uprev.append(_Block(pos - nu, nu))
+        Xk, blk = nlp.var("X_0", nx)
+        lay.x.append(blk)
+        Up, blk = nlp.var("Uprev_0", nu)
+        self._uprev.append(blk)
         for k in range(N + 1):
             nx_stage.append(nx + nu)
             n_u = 0
             Uk = None
             if k < N:
-                Uk = new_var(f"U_{k}", nu)
-                lay.u.append(_Block(pos - nu, nu))
+                Uk, blk = nlp.var(f"U_{k}", nu)
+                lay.u.append(blk)
                 n_u += nu
                 reg = reg + opt.accel_reg * dt * ca.sumsqr(Uk)
                 if k > 0:
                     reg = reg + opt.jerk_reg * ca.sumsqr(Uk - Up)
-            S = []
+            S = {}
             if k > 0:
-                for fam_name, size in fams.items():
-                    Sf = new_var(f"S_{fam_name}_{k}", size)
-                    S.append(Sf)
-                    lay.s[fam_name].append(_Block(pos - size, size))
-                    n_u += size
-                    penalty = penalty + opt.rho(fam_name) * ca.sum1(Sf) \
-                        + opt.rho_quadratic * ca.sumsqr(Sf)
+                S, pen = nlp.slacks(fams, k, lay, opt)
+                penalty = penalty + pen
+                n_u += sum(fams.values())
             nu_stage.append(n_u)
             if k < N:
                 Xn_expr, fuel_k = F(Xk, Uk, dt)
                 fuel = fuel + fuel_k
-                Xn = new_var(f"X_{k + 1}", nx)
-                lay.x.append(_Block(pos - nx, nx))
-                Upn = new_var(f"Uprev_{k + 1}", nu)
-                self._uprev.append(_Block(pos - nu, nu))
-                add_rows([(ca.vertcat(Xn - Xn_expr, Upn - Uk), 0.0, 0.0)])
+                Xn, blk = nlp.var(f"X_{k + 1}", nx)
+                lay.x.append(blk)
+                Upn, blk = nlp.var(f"Uprev_{k + 1}", nu)
+                self._uprev.append(blk)
+                nlp.rows([(ca.vertcat(Xn - Xn_expr, Upn - Uk), 0.0, 0.0)])
             rows = [] if k == 0 else [
-                (node_fn(Xk, ca.vertcat(*S), ahead_rear[k], ahead_speed[k]), node_lo, node_hi)]
-            ng_stage.append(add_rows(rows))
+                (node_fn(Xk, ca.vertcat(*S.values()), ahead_rear[k], ahead_speed[k]), node_lo,
+                 node_hi)]
+            ng_stage.append(nlp.rows(rows))
             if k < N:
                 Xk, Up = Xn, Upn
         lay.z = [[] for _ in range(N)]
-        _finish_stagewise(self, lay, Xk, P, w, g, lbg, ubg, fuel, penalty, reg, pos,
-                          {"N": N, "nx": nx_stage, "nu": nu_stage, "ng": ng_stage}, [0.0, 1.0], fams)
+        finish_nlp(self, lay, nlp, Xk, P, fuel, penalty, reg, [0.0, 1.0], fams)
+        self._structure = {"N": N, "nx": nx_stage, "nu": nu_stage, "ng": ng_stage}
 
     # --- structure and vectors ---------------------------------------------------------------
     def fatrop_structure(self) -> dict:
@@ -187,52 +165,33 @@ class StagewiseCollocationOCP(PlatoonOCP):
     """
 
     def _build(self) -> None:
-        mdl, opt, prm = self.model, self.options, self.params
-        N, nx, nu, m = opt.n_intervals, mdl.n_states, mdl.n_controls, mdl.n_vehicles
+        mdl, opt = self.model, self.options
+        N, nx, nu = opt.n_intervals, mdl.n_states, mdl.n_controls
         d = opt.collocation_degree
         fams = self._families()
         tau = [0.0] + list(ca.collocation_points(d, "radau"))
         C, B = _collocation_matrices(tau)
         ode = mdl.ode
         P = ca.SX.sym("P", 5 + 2 * (N + 1))
-        dt, v_star, w1, w2, w3 = P[0], P[1], P[2], P[3], P[4]
+        dt = P[0]
         ahead_rear, ahead_speed = P[5:6 + N], P[6 + N:7 + 2 * N]
         fuel_rate = mdl.fuel_function(opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel)
         lay = OcpLayout(s={k: [] for k in fams})
         self._uprev: list[_Block] = []
         self._zend: list[_Block] = []
-        w, g, lbg, ubg = [], [], [], []
+        nlp = NlpAssembly()
         nx_stage, nu_stage, ng_stage = [], [], []
-        pos = 0
-
-        def new_var(name: str, size: int):
-            nonlocal pos
-            var = ca.SX.sym(name, size)
-            pos += size
-            w.append(var)
-            return var, _Block(pos - size, size)
-
-        def add_rows(rows) -> int:
-            count = 0
-            for expr, lo, hi in rows:
-                size = expr.shape[0]
-                g.append(expr)
-                lbg.extend(np.broadcast_to(np.asarray(lo, float), (size,)).tolist())
-                ubg.extend(np.broadcast_to(np.asarray(hi, float), (size,)).tolist())
-                count += size
-            return count
-
         fuel = penalty = reg = 0
-        Xk, blk = new_var("X_0", nx)
+        Xk, blk = nlp.var("X_0", nx)
         lay.x.append(blk)
-        Up, blk = new_var("Uprev_0", nu)
+        Up, blk = nlp.var("Uprev_0", nu)
         self._uprev.append(blk)
         for k in range(N + 1):
             nx_stage.append(nx + nu)
             n_u = 0
             path = []
             if k < N:
-                Uk, blk = new_var(f"U_{k}", nu)
+                Uk, blk = nlp.var(f"U_{k}", nu)
                 lay.u.append(blk)
                 n_u += nu
                 reg = reg + opt.accel_reg * dt * ca.sumsqr(Uk)
@@ -240,7 +199,7 @@ class StagewiseCollocationOCP(PlatoonOCP):
                     reg = reg + opt.jerk_reg * ca.sumsqr(Uk - Up)
                 Z, zblocks = [], []
                 for j in range(1, d + 1):
-                    Zj, blk = new_var(f"Z_{k}_{j}", nx)
+                    Zj, blk = nlp.var(f"Z_{k}_{j}", nx)
                     Z.append(Zj)
                     zblocks.append(blk)
                     n_u += nx
@@ -252,26 +211,22 @@ class StagewiseCollocationOCP(PlatoonOCP):
                     path.append((xp - dt * ode(pts[j], Uk), 0.0, 0.0))
                     fuel = fuel + dt * B[j] * fuel_rate(pts[j], Uk)
             if k > 0:
-                S = {}
-                for fam_name, size in fams.items():
-                    S[fam_name], blk = new_var(f"S_{fam_name}_{k}", size)
-                    lay.s[fam_name].append(blk)
-                    n_u += size
-                    penalty = penalty + opt.rho(fam_name) * ca.sum1(S[fam_name]) \
-                        + opt.rho_quadratic * ca.sumsqr(S[fam_name])
+                S, pen = nlp.slacks(fams, k, lay, opt)
+                penalty = penalty + pen
+                n_u += sum(fams.values())
                 path.extend(self.node_rows(Xk, S, ahead_rear[k], ahead_speed[k]))
             nu_stage.append(n_u)
             if k < N:
-                Xn, blk = new_var(f"X_{k + 1}", nx)
+                Xn, blk = nlp.var(f"X_{k + 1}", nx)
                 lay.x.append(blk)
-                Upn, blk = new_var(f"Uprev_{k + 1}", nu)
+                Upn, blk = nlp.var(f"Uprev_{k + 1}", nu)
                 self._uprev.append(blk)
-                add_rows([(ca.vertcat(Xn - Z[-1], Upn - Uk), 0.0, 0.0)])
-            ng_stage.append(add_rows(path))
+                nlp.rows([(ca.vertcat(Xn - Z[-1], Upn - Uk), 0.0, 0.0)])
+            ng_stage.append(nlp.rows(path))
             if k < N:
                 Xk, Up = Xn, Upn
-        _finish_stagewise(self, lay, Xk, P, w, g, lbg, ubg, fuel, penalty, reg, pos,
-                          {"N": N, "nx": nx_stage, "nu": nu_stage, "ng": ng_stage}, tau, fams)
+        finish_nlp(self, lay, nlp, Xk, P, fuel, penalty, reg, tau, fams)
+        self._structure = {"N": N, "nx": nx_stage, "nu": nu_stage, "ng": ng_stage}
 
     fatrop_structure = ShootingOCP.fatrop_structure
     equality = ShootingOCP.equality
@@ -298,32 +253,3 @@ class StagewiseCollocationOCP(PlatoonOCP):
         inner = np.array([[blk.take(w) for blk in zb] for zb in self.layout.z]).reshape(
             len(self.layout.z), d - 1, self.model.n_states)
         return OcpTrajectory(tr.states, tr.controls, tr.slacks, inner)
-
-
-def _finish_stagewise(ocp, lay, Xk, P, w, g, lbg, ubg, fuel, penalty, reg, n_w, structure, tau,
-                      families) -> None:
-    """Terminal cost (eq. 9) and the NLP pieces shared by both stage-wise layouts."""
-    mdl, opt = ocp.model, ocp.options
-    m = mdl.n_vehicles
-    v_star, w1, w2, w3 = P[1], P[2], P[3], P[4]
-    xN, vN = Xk[:m], Xk[m:]
-    term_pos = w1 * xN[0] ** 2
-    term_speed = w2 * ca.sumsqr(vN - v_star)
-    term_gap = w3 * (xN[0] - xN[m - 1]) ** 2 if mdl.has_trailing else 0 * xN[0]
-    J = term_pos + term_speed + term_gap + fuel + penalty + reg
-    lay.n_w, lay.n_g = n_w, len(lbg)
-    ocp.layout = lay
-    ocp._w = ca.vertcat(*w)
-    ocp._p = P
-    ocp._g = ca.vertcat(*g)
-    ocp._f = J / opt.cost_scale
-    ocp._lbg = np.array(lbg, float)
-    ocp._ubg = np.array(ubg, float)
-    ocp._structure = structure
-    ocp.terms_function = ca.Function(
-        "ocp_terms", [ocp._w, P], [term_pos, term_speed, term_gap, fuel, penalty, reg],
-        ["w", "p"], ["terminal_position", "terminal_speed", "terminal_gap", "fuel_ml",
-                     "penalty", "regularisation"])
-    ocp.tau = np.array(tau)
-    ocp.step_function = mdl.integrator(opt.rollout_substeps, None)
-    ocp.families = families
