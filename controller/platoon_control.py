@@ -274,6 +274,7 @@ class PlatoonMethod(Method):
                        "missed_window_replans": 0, "trailing_lost": 0, "lead_lost": 0,
                        "members_left": 0}
         self.fallback_reasons: dict[str, int] = {}
+        self.build_ms_total = 0.0      # wall time spent building OCPs and solvers [ms]
         self.problem_recorder = (ProblemRecorder(self.coordinator) if opts["record_problems"]
                                  else None)
         self._blov_params = params
@@ -418,6 +419,7 @@ class PlatoonMethod(Method):
             rec.t_f_s, rec.window_start_s, rec.window_end_s = float(plan.t_f), g, r
             self._release_members(previous, keep=set(ids))
         rec.plans += 1
+        self.build_ms_total += 1000.0 * d.build_time_s
         if d.iterations >= 0:          # a solve ran (not a fallback decided before solving)
             rec.solve_ms.append(round(1000.0 * d.wall_time_s, 3))
             rec.iterations.append(int(d.iterations))
@@ -600,6 +602,8 @@ class PlatoonMethod(Method):
             "replan_period_s": self.opts["replan_period_s"],
             "solve_ms_median": round(statistics.median(solve_ms), 3) if solve_ms else None,
             "solve_ms_max": round(max(solve_ms), 3) if solve_ms else None,
+            "solve_ms_total": round(sum(solve_ms), 3),
+            "build_ms_total": round(self.build_ms_total, 3),
             "iterations_median": statistics.median(iters) if iters else None,
             "leads_arrived_in_window": sum(bool(a) for a in arrived),
             "leads_arrived": len(arrived),

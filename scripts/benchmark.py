@@ -289,11 +289,14 @@ def print_sim(sim: dict, batch: dict) -> None:
     print(f"\nsimulation: {d['kind']}, {d['veh_per_hour_per_approach']:.0f} veh/h per approach, "
           f"{d['end_s']:.0f} s at {d['step_s']} s steps")
     print(f"{'run':<16} {'wall_s':>8} {'sim_s/wall_s':>13} {'x plain':>8} {'peak_MB':>8} {'plans':>6} "
-          f"{'fallbacks':>9}")
+          f"{'fallbacks':>9} {'solves_s':>9} {'builds_s':>9}")
     for name, r in sim["runs"].items():
         ratio = 1.0 if name == "plain_sumo" else sim["ratio_to_plain"][name]
         print(f"{name:<16} {r['wall_s']:>8.1f} {r['sim_s_per_wall_s']:>13.1f} {ratio:>8.2f} "
-              f"{r['peak_rss_mb']:>8.0f} {_fmt(r.get('plans')):>6} {_fmt(r.get('fallbacks')):>9}")
+              f"{r['peak_rss_mb']:>8.0f} {_fmt(r.get('plans')):>6} {_fmt(r.get('fallbacks')):>9} "
+              f"{_fmt(r.get('solve_s_total'), '.1f'):>9} {_fmt(r.get('build_s_total'), '.1f'):>9}")
+    print("(solves_s: all solver calls; builds_s: building OCPs and solvers, once per platoon "
+          "structure; the rest of wall_s is SUMO, the snapshot, BLOV and the plan checks)")
     print(f"batch of {batch['n_runs']} x {batch['end_s']:.0f} s ({batch['method']}): --jobs 1 "
           f"{batch['jobs1_wall_s']:.1f} s, --jobs 2 {batch['jobs2_wall_s']:.1f} s "
           f"(speed-up {batch['speedup_jobs2']:.2f})")

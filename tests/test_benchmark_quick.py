@@ -27,6 +27,13 @@ def test_benchmark_quick_writes_all_sections(tmp_path):
     assert set(sim["ratio_to_plain"]) == {"none", "1+n", "1+n+1", "1+n+1_receding"}
     assert all(r > 0 for r in sim["ratio_to_plain"].values())
     assert all(sim["runs"][m]["collisions"] == 0 for m in sim["ratio_to_plain"])
+    # controlled runs split their wall time: solver calls and solver builds are parts of it
+    for m in ("1+n", "1+n+1", "1+n+1_receding"):
+        r = sim["runs"][m]
+        assert r["solve_s_total"] >= 0 and r["build_s_total"] >= 0
+        assert r["solve_s_total"] + r["build_s_total"] < r["wall_s"]
+        assert (r["plans"] > 0) == (r["solve_s_total"] > 0)
+    assert sim["runs"]["none"]["solve_s_total"] is None
     assert data["batch"]["jobs1_wall_s"] > 0 and data["batch"]["jobs2_wall_s"] > 0
     assert "simulation:" in proc.stdout
     # an existing file is kept

@@ -76,7 +76,8 @@ def runs(tmp_path_factory) -> dict[str, Path]:
 
 
 #: wall-clock fields: `timing`, and the solver times inside method_metrics (solve_ms, per platoon too)
-_TIMING_KEYS = {"timing", "command", "sumo_command", "solve_ms", "solve_ms_median", "solve_ms_max"}
+_TIMING_KEYS = {"timing", "command", "sumo_command", "solve_ms", "solve_ms_median", "solve_ms_max",
+                "solve_ms_total", "build_ms_total"}
 
 
 def _comparable(obj):
