@@ -227,6 +227,17 @@ class NlpAssembly:
             count += size
         return count
 
+    def control(self, k: int, size: int, layout: "OcpLayout", options: OcpOptions, dt,
+                previous) -> tuple[Any, Any]:
+        """U_k (recorded in ``layout.u``) and its regularisation ``accel_reg dt |U_k|^2 +
+        jerk_reg |U_k - previous|^2`` (no jerk term when ``previous`` is None)."""
+        U, blk = self.var(f"U_{k}", size)
+        layout.u.append(blk)
+        reg = options.accel_reg * dt * ca.sumsqr(U)
+        if previous is not None:
+            reg = reg + options.jerk_reg * ca.sumsqr(U - previous)
+        return U, reg
+
     def slacks(self, families: dict[str, int], node: int, layout: "OcpLayout",
                options: OcpOptions) -> tuple[dict[str, Any], Any]:
         """The slack blocks of one node (family -> symbol, recorded in ``layout.s``) and their
@@ -238,6 +249,21 @@ class NlpAssembly:
             penalty = penalty + options.rho(fam) * ca.sum1(S[fam]) \
                 + options.rho_quadratic * ca.sumsqr(S[fam])
         return S, penalty
+
+
+def parameter_vector(sym: Any, n_intervals: int) -> tuple[Any, Any, Any, Any]:
+    """The NLP parameters ``P = [dt, v*, w1, w2, w3, ahead rear (N+1), ahead speed (N+1)]``
+    (see :meth:`PlatoonOCP.parameters`): (P, dt, ahead rear, ahead speed)."""
+    N = n_intervals
+    P = sym.sym("P", 5 + 2 * (N + 1))
+    return P, P[0], P[5:6 + N], P[6 + N:7 + 2 * N]
+
+
+def radau_scheme(degree: int) -> tuple[list[float], np.ndarray, np.ndarray]:
+    """(tau = [0, Radau points], C, B) of :func:`_collocation_matrices`."""
+    tau = [0.0] + list(ca.collocation_points(degree, "radau"))
+    C, B = _collocation_matrices(tau)
+    return tau, C, B
 
 
 def finish_nlp(ocp: "PlatoonOCP", layout: "OcpLayout", nlp: NlpAssembly, xN_state, P, fuel,
@@ -299,13 +325,10 @@ class PlatoonOCP:
         N, nx, nu = opt.n_intervals, mdl.n_states, mdl.n_controls
         d = opt.collocation_degree
         fams = self._families()
-        tau = [0.0] + list(ca.collocation_points(d, "radau"))
-        C, B = _collocation_matrices(tau)
+        tau, C, B = radau_scheme(d)
         ode = mdl.ode
         fuel_rate = mdl.fuel_function(opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel)
-        P = ca.SX.sym("P", 5 + 2 * (N + 1))
-        dt = P[0]
-        ahead_rear, ahead_speed = P[5:6 + N], P[6 + N:7 + 2 * N]
+        P, dt, ahead_rear, ahead_speed = parameter_vector(ca.SX, N)
         lay = OcpLayout(s={k: [] for k in fams})
         nlp = NlpAssembly()
         penalty = fuel = reg = 0
@@ -313,11 +336,8 @@ class PlatoonOCP:
         lay.x.append(blk)
         Uprev = None
         for k in range(N):
-            Uk, blk = nlp.var(f"U_{k}", nu)
-            lay.u.append(blk)
-            reg = reg + opt.accel_reg * dt * ca.sumsqr(Uk)
-            if Uprev is not None:
-                reg = reg + opt.jerk_reg * ca.sumsqr(Uk - Uprev)
+            Uk, reg_k = nlp.control(k, nu, lay, opt, dt, Uprev)
+            reg = reg + reg_k
             Uprev = Uk
             Z = []
             zblocks = []

@@ -23,7 +23,7 @@ import numpy as np
 
 from .dynamics import PlatoonModel
 from .ocp import (NlpAssembly, OcpLayout, OcpOptions, OcpTrajectory, PlatoonOCP, _Block,
-                  _collocation_matrices, finish_nlp)
+                  finish_nlp, parameter_vector, radau_scheme)
 
 
 class ShootingOCP(PlatoonOCP):
@@ -56,6 +56,16 @@ class ShootingOCP(PlatoonOCP):
         return ca.Function("platoon_shoot", [X, U, dt], [xk, fuel], ["X", "U", "dt"],
                            ["X_next", "fuel"])
 
+    def _first_stage(self, nlp: NlpAssembly, lay: OcpLayout) -> tuple:
+        """Stage 0's state z_0 = [X_0, U_{-1}] (the carried control, fixed to 0 by :meth:`bounds`);
+        starts ``self._uprev``."""
+        nx, nu = self.model.n_states, self.model.n_controls
+        Xk, blk = nlp.var("X_0", nx)
+        lay.x.append(blk)
+        Up, blk = nlp.var("Uprev_0", nu)
+        self._uprev: list[_Block] = [blk]
+        return Xk, Up
+
     def _build(self) -> None:
         mdl, opt = self.model, self.options
         N, nx, nu = opt.n_intervals, mdl.n_states, mdl.n_controls
@@ -76,29 +86,20 @@ class ShootingOCP(PlatoonOCP):
         for expr, lo, hi in rows_sx:
             node_lo.extend(np.broadcast_to(lo, (expr.shape[0],)).tolist())
             node_hi.extend(np.broadcast_to(hi, (expr.shape[0],)).tolist())
-        P = sym.sym("P", 5 + 2 * (N + 1))
-        dt = P[0]
-        ahead_rear, ahead_speed = P[5:6 + N], P[6 + N:7 + 2 * N]
+        P, dt, ahead_rear, ahead_speed = parameter_vector(sym, N)
         lay = OcpLayout(s={k: [] for k in fams})
-        self._uprev: list[_Block] = []
         nlp = NlpAssembly(sym)
         nx_stage, nu_stage, ng_stage = [], [], []
         fuel = penalty = reg = 0
-        Xk, blk = nlp.var("X_0", nx)
-        lay.x.append(blk)
-        Up, blk = nlp.var("Uprev_0", nu)
-        self._uprev.append(blk)
+        Xk, Up = self._first_stage(nlp, lay)
         for k in range(N + 1):
             nx_stage.append(nx + nu)
             n_u = 0
             Uk = None
             if k < N:
-                Uk, blk = nlp.var(f"U_{k}", nu)
-                lay.u.append(blk)
+                Uk, reg_k = nlp.control(k, nu, lay, opt, dt, Up if k > 0 else None)
+                reg = reg + reg_k
                 n_u += nu
-                reg = reg + opt.accel_reg * dt * ca.sumsqr(Uk)
-                if k > 0:
-                    reg = reg + opt.jerk_reg * ca.sumsqr(Uk - Up)
             S = {}
             if k > 0:
                 S, pen = nlp.slacks(fams, k, lay, opt)
@@ -169,34 +170,24 @@ class StagewiseCollocationOCP(PlatoonOCP):
         N, nx, nu = opt.n_intervals, mdl.n_states, mdl.n_controls
         d = opt.collocation_degree
         fams = self._families()
-        tau = [0.0] + list(ca.collocation_points(d, "radau"))
-        C, B = _collocation_matrices(tau)
+        tau, C, B = radau_scheme(d)
         ode = mdl.ode
-        P = ca.SX.sym("P", 5 + 2 * (N + 1))
-        dt = P[0]
-        ahead_rear, ahead_speed = P[5:6 + N], P[6 + N:7 + 2 * N]
+        P, dt, ahead_rear, ahead_speed = parameter_vector(ca.SX, N)
         fuel_rate = mdl.fuel_function(opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel)
         lay = OcpLayout(s={k: [] for k in fams})
-        self._uprev: list[_Block] = []
         self._zend: list[_Block] = []
         nlp = NlpAssembly()
         nx_stage, nu_stage, ng_stage = [], [], []
         fuel = penalty = reg = 0
-        Xk, blk = nlp.var("X_0", nx)
-        lay.x.append(blk)
-        Up, blk = nlp.var("Uprev_0", nu)
-        self._uprev.append(blk)
+        Xk, Up = ShootingOCP._first_stage(self, nlp, lay)
         for k in range(N + 1):
             nx_stage.append(nx + nu)
             n_u = 0
             path = []
             if k < N:
-                Uk, blk = nlp.var(f"U_{k}", nu)
-                lay.u.append(blk)
+                Uk, reg_k = nlp.control(k, nu, lay, opt, dt, Up if k > 0 else None)
+                reg = reg + reg_k
                 n_u += nu
-                reg = reg + opt.accel_reg * dt * ca.sumsqr(Uk)
-                if k > 0:
-                    reg = reg + opt.jerk_reg * ca.sumsqr(Uk - Up)
                 Z, zblocks = [], []
                 for j in range(1, d + 1):
                     Zj, blk = nlp.var(f"Z_{k}_{j}", nx)
