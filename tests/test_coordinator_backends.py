@@ -9,10 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cloud_coordinator import (
-    Coordinator, CoordinatorOptions, Params, PlatoonSnapshot, SignalWindow, SolverOptions,
-    VehicleState,
-)
+from cloud_coordinator import Coordinator, CoordinatorOptions, Params, SignalWindow, SolverOptions
+from cloud_coordinator.benchmark import paper_instance
 from cloud_coordinator.ocp import OcpOptions
 from cloud_coordinator.pso import PenaltyObjective, particle_swarm
 
@@ -21,14 +19,10 @@ PRM = Params()
 SIGNAL = SignalWindow(next_green_start_s=25.0, next_red_start_s=55.0, cycle_s=90.0)
 
 
-def instance(n, seed=0, lead_x=-290.0):
-    rng = np.random.default_rng(seed)
-    m = n + 2
-    x = lead_x - np.concatenate([[0.0], np.cumsum(rng.uniform(19.0, 25.0, m - 1))])
-    v = rng.uniform(9.0, 11.0, m)
-    veh = [VehicleState(f"veh{i}", "CAV" if i in (0, m - 1) else "HDV", float(x[i]), float(v[i]))
-           for i in range(m)]
-    return PlatoonSnapshot(veh[0], tuple(veh[1:-1]), veh[-1])
+def instance(n, seed=0):
+    """Paper-like initial state (headways 19-25 m, speeds 9-11 m/s, lead 290 m before the line):
+    the benchmark's instances."""
+    return paper_instance(n, seed)
 
 
 def coordinator(backend="ipopt", transcription="collocation"):

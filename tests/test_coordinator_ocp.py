@@ -7,6 +7,7 @@ from cloud_coordinator import (
     Coordinator, CoordinatorOptions, Params, PlatoonSnapshot, SignalWindow, SolverOptions,
     VehicleState, blov_acceleration,
 )
+from cloud_coordinator.benchmark import paper_instance
 from cloud_coordinator.dynamics import PlatoonModel
 
 PRM = Params()
@@ -14,15 +15,10 @@ SIGNAL = SignalWindow(next_green_start_s=25.0, next_red_start_s=55.0, cycle_s=90
 OPTS = CoordinatorOptions(time_budget_s=60.0, solver=SolverOptions(max_wall_time_s=60.0))
 
 
-def instance(n, seed=0, lead_x=-290.0):
-    """Paper-like initial state: headways 19-25 m, speeds 9-11 m/s; lead 290 m before the line."""
-    rng = np.random.default_rng(seed)
-    m = n + 2
-    x = lead_x - np.concatenate([[0.0], np.cumsum(rng.uniform(19.0, 25.0, m - 1))])
-    v = rng.uniform(9.0, 11.0, m)
-    veh = [VehicleState(f"veh{i}", "CAV" if i in (0, m - 1) else "HDV", float(x[i]), float(v[i]))
-           for i in range(m)]
-    return PlatoonSnapshot(veh[0], tuple(veh[1:-1]), veh[-1])
+def instance(n, seed=0):
+    """Paper-like initial state (headways 19-25 m, speeds 9-11 m/s, lead 290 m before the line):
+    the benchmark's instances."""
+    return paper_instance(n, seed)
 
 
 def plant(plan, snap, p, dt=0.005, trailing_law="plan"):
