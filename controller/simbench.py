@@ -61,7 +61,8 @@ else:
     sim_s = m["sim_end_s"]
     mm = m.get("method_metrics") or {{}}
     extra = {{"collisions": m["safety"]["collisions"], "plans": mm.get("plans"),
-              "fallbacks": mm.get("fallbacks"), "solve_ms_median": mm.get("solve_ms_median"),
+              "fallbacks": mm.get("fallbacks"), "fallback_reasons": mm.get("fallback_reasons"),
+              "solve_ms_median": mm.get("solve_ms_median"),
               "solve_s_total": (mm["solve_ms_total"] / 1e3) if "solve_ms_total" in mm else None,
               "build_s_total": (mm["build_ms_total"] / 1e3) if "build_ms_total" in mm else None}}
 wall = time.perf_counter() - t0

@@ -297,6 +297,9 @@ def print_sim(sim: dict, batch: dict) -> None:
               f"{_fmt(r.get('solve_s_total'), '.1f'):>9} {_fmt(r.get('build_s_total'), '.1f'):>9}")
     print("(solves_s: all solver calls; builds_s: building OCPs and solvers, once per platoon "
           "structure; the rest of wall_s is SUMO, the snapshot, BLOV and the plan checks)")
+    for name, r in sim["runs"].items():
+        if r.get("fallback_reasons"):
+            print(f"{name} fallbacks: " + ", ".join(f"{k} {v}" for k, v in r["fallback_reasons"].items()))
     print(f"batch of {batch['n_runs']} x {batch['end_s']:.0f} s ({batch['method']}): --jobs 1 "
           f"{batch['jobs1_wall_s']:.1f} s, --jobs 2 {batch['jobs2_wall_s']:.1f} s "
           f"(speed-up {batch['speedup_jobs2']:.2f})")

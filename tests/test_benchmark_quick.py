@@ -33,6 +33,7 @@ def test_benchmark_quick_writes_all_sections(tmp_path):
         assert r["solve_s_total"] >= 0 and r["build_s_total"] >= 0
         assert r["solve_s_total"] + r["build_s_total"] < r["wall_s"]
         assert (r["plans"] > 0) == (r["solve_s_total"] > 0)
+        assert sum(r["fallback_reasons"].values()) == r["fallbacks"]
     assert sim["runs"]["none"]["solve_s_total"] is None
     assert data["batch"]["jobs1_wall_s"] > 0 and data["batch"]["jobs2_wall_s"] > 0
     assert "simulation:" in proc.stdout
