@@ -32,10 +32,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import math
 import os
 import statistics
+import weakref
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,8 +48,6 @@ from .params import Params
 from .platoon import PlatoonSnapshot, VehicleState
 from .solvers import SolverOptions
 from .timing import SignalWindow
-
-log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 
@@ -158,13 +156,19 @@ class ProblemRecorder:
         self.params = coordinator.params
         self.options = coordinator.options
         self.problems: list[PlanProblem] = []
-        self._plan_index: dict[int, int] = {}   # id(WarmStart) -> index of the problem it came from
-        self._keep: list[Any] = []              # keeps the warm starts alive, so ids stay unique
+        # id(WarmStart) -> (weak reference to it, index of the problem whose plan it came from);
+        # weak, so that a long recording does not keep every plan's multipliers alive, and
+        # checked on lookup, since a dead object's id can be reused
+        self._plan_index: dict[int, tuple[weakref.ref, int]] = {}
 
     def record(self, snapshot: PlatoonSnapshot, signal: SignalWindow, t_now_s: float,
                warm_start: Any, ahead: AheadTrajectory | None, plan: Plan | None) -> PlanProblem:
         index = len(self.problems)
-        warm_from = None if warm_start is None else self._plan_index.get(id(warm_start))
+        warm_from = None
+        if warm_start is not None:
+            ref, source = self._plan_index.get(id(warm_start), (None, None))
+            if ref is not None and ref() is warm_start:
+                warm_from = source
         d = plan.diagnostics if plan is not None else None
         recorded = {} if d is None else {
             "status": d.status, "iterations": int(d.iterations), "warm_started": bool(d.warm_started),
@@ -173,9 +177,15 @@ class ProblemRecorder:
         problem = PlanProblem(index, float(t_now_s), snapshot, signal, ahead, warm_from, recorded)
         self.problems.append(problem)
         if plan is not None and plan.warm_start is not None:
-            self._plan_index[id(plan.warm_start)] = index
-            self._keep.append(plan.warm_start)
+            key = id(plan.warm_start)
+            self._plan_index[key] = (weakref.ref(plan.warm_start,
+                                                 lambda _r, k=key: self._forget(k, _r)), index)
         return problem
+
+    def _forget(self, key: int, ref: weakref.ref) -> None:
+        entry = self._plan_index.get(key)
+        if entry is not None and entry[0] is ref:
+            del self._plan_index[key]
 
     def header(self) -> dict[str, Any]:
         return {"kind": "plan_problems", "version": FORMAT_VERSION, "method": self.method,

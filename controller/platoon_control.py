@@ -384,8 +384,6 @@ class PlatoonMethod(Method):
         warm = previous.plan.warm_start if previous is not None and previous.following else None
         try:
             plan = self.coordinator.plan(psnap, window, snap.time_s, warm_start=warm, ahead=ahead)
-            if self.problem_recorder is not None:
-                self.problem_recorder.record(psnap, window, snap.time_s, warm, ahead, plan)
         except Exception as exc:  # noqa: BLE001 - the coordinator should not raise; never into SUMO
             reason = f"exception:{type(exc).__name__}"
             log.warning("t=%.1f platoon %s: planning raised %s: %s; CAVs follow SUMO", snap.time_s,
@@ -402,6 +400,8 @@ class PlatoonMethod(Method):
                 previous.next_retry_s = snap.time_s + float(self.opts["retry_period_s"])
                 return True
             return False
+        if self.problem_recorder is not None:
+            self.problem_recorder.record(psnap, window, snap.time_s, warm, ahead, plan)
         self.counts["plans"] += 1
         d = plan.diagnostics
         ids = psnap.vehicle_ids

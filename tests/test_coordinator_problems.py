@@ -170,3 +170,20 @@ def test_recording_in_a_users_loop_needs_an_output_folder(tmp_path):
     method.on_start(MethodContext(Params(), None, 0.1, lambda vid: None, output_dir=tmp_path))
     assert method.on_finish()["plan_problems"] == 0
     assert read_problems(tmp_path / "plan_problems.jsonl")[1] == []
+
+
+def test_recorder_does_not_keep_plans_warm_starts_alive():
+    """A long recording must not hold every plan's multipliers (memory grows with the run)."""
+    import gc
+    import weakref
+
+    coord = Coordinator(Params(), "1+n+1")
+    rec = ProblemRecorder(coord)
+    snap, sig = _snapshot(0, False), SignalWindow(30.0, 60.0, 70.0)
+    plan = coord.plan(snap, sig, 5.0)
+    rec.record(snap, sig, 5.0, None, None, plan)
+    alive = weakref.ref(plan.warm_start)
+    del plan
+    gc.collect()
+    assert alive() is None
+    assert rec.problems[0].recorded["status"] == "Solve_Succeeded"
