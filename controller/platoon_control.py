@@ -23,6 +23,12 @@ into the per-step controller:
 5. **Re-planning.** ``replan_period_s`` = None: one plan per platoon (the paper's); a number: a
    receding horizon, re-planning from the measured state every period with a warm start (the
    platoon is re-formed from the snapshot; the warm start is used when its members are unchanged).
+   **Event-triggered** receding horizon: with ``replan_tolerance_m`` and/or
+   ``replan_tolerance_mps`` as well, the check every period re-plans only when the measured
+   state has left the plan: a member's position or speed differs from the plan (CAVs) or its
+   prediction (guided vehicles) by more than the tolerance, or the platoon formed from the
+   snapshot has other members than the plan's. Otherwise the plan is kept until the next check
+   (counted as ``replans_skipped``; the causes of the re-plans as ``replan_triggers``).
    Either way a platoon whose lead is still before the stop line more than ``missed_window_s``
    after its t_f is re-planned for the next window.
 6. **End.** The plan ends when the lead leaves the CZ (crosses into the junction, or leaves the
@@ -146,6 +152,8 @@ class _Active:
     """True while the CAVs follow ``plan``; False after a fallback (released to SUMO)."""
     next_replan_s: float
     next_retry_s: float = math.inf
+    formed_ids: tuple[str, ...] = ()
+    """The members of the platoon snapshot the plan was made for (lead first)."""
 
 
 def _window_for(windows: list[tuple[float, float]], earliest_s: float) -> tuple[float, float, int]:
@@ -167,6 +175,31 @@ def _plan_arrays(plan: Plan, vehicle_id: str) -> tuple[np.ndarray, np.ndarray] |
         j = plan.guided_ids.index(vehicle_id)
         return plan.guided_positions[:, j], plan.guided_speeds[:, j]
     return None
+
+
+def plan_state_at(plan: Plan, vehicle_id: str, t_abs_s: float) -> tuple[float, float] | None:
+    """(position [m], speed [m/s]) of a platoon member at ``t_abs_s`` by the plan: planned (CAVs)
+    or predicted (guided vehicles); None for a vehicle the plan does not model.
+
+    Between nodes the cubic Hermite interpolant of the node positions and speeds (exact for the
+    CAVs' piecewise-constant acceleration); before the grid its first node; after t_f the
+    terminal speed held."""
+    arrays = _plan_arrays(plan, vehicle_id)
+    if arrays is None:
+        return None
+    x, v = arrays
+    t = plan.t_grid
+    if t_abs_s <= t[0]:
+        return float(x[0]), float(v[0])
+    if t_abs_s >= t[-1]:
+        return float(x[-1] + v[-1] * (t_abs_s - t[-1])), float(v[-1])
+    k = min(int(np.searchsorted(t, t_abs_s, side="right")) - 1, len(t) - 2)
+    h = float(t[k + 1] - t[k])
+    s = (t_abs_s - float(t[k])) / h
+    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+    pos = h00 * x[k] + h10 * h * v[k] + h01 * x[k + 1] + h11 * h * v[k + 1]
+    return float(pos), float(np.interp(t_abs_s, t, v))
 
 
 def _arrival_time(t: np.ndarray, x: np.ndarray, v: np.ndarray) -> float:
@@ -215,6 +248,8 @@ class PlatoonMethod(Method):
 
     DEFAULTS: ClassVar[dict[str, Any]] = {
         "replan_period_s": None,
+        "replan_tolerance_m": None,
+        "replan_tolerance_mps": None,
         "max_guided": 20,
         "min_guided": 0,
         "max_gap_m": 100.0,
@@ -241,6 +276,19 @@ class PlatoonMethod(Method):
         rp = opts["replan_period_s"]
         if rp is not None and (not isinstance(rp, (int, float)) or not math.isfinite(rp) or rp <= 0):
             raise ConfigError(f"method {self.name!r}: option 'replan_period_s' must be > 0 or null, got {rp!r}")
+        for key in ("replan_tolerance_m", "replan_tolerance_mps"):
+            tol = opts[key]
+            if tol is None:
+                continue
+            if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not math.isfinite(tol) \
+                    or tol <= 0:
+                raise ConfigError(f"method {self.name!r}: option {key!r} must be a number > 0 or null, "
+                                  f"got {tol!r}")
+            if rp is None:
+                raise ConfigError(f"method {self.name!r}: option {key!r} needs 'replan_period_s' (the "
+                                  "period of the deviation check)")
+        self.event_triggered = (opts["replan_tolerance_m"] is not None
+                                or opts["replan_tolerance_mps"] is not None)
         for key in ("max_gap_m", "time_budget_s", "retry_period_s", "min_plan_distance_m",
                     "missed_window_s"):
             val = opts[key]
@@ -272,7 +320,9 @@ class PlatoonMethod(Method):
         self.records: list[PlatoonRecord] = []
         self.counts = {"platoons_formed": 0, "plans": 0, "replans": 0, "fallbacks": 0,
                        "missed_window_replans": 0, "trailing_lost": 0, "lead_lost": 0,
-                       "members_left": 0}
+                       "members_left": 0, "replans_skipped": 0}
+        self.replan_triggers: dict[str, int] = {}
+        """Event-triggered mode: why each periodic check re-planned (members, position, speed)."""
         self.fallback_reasons: dict[str, int] = {}
         self.build_ms_total = 0.0      # wall time spent building OCPs and solvers [ms]
         self.problem_recorder = (ProblemRecorder(self.coordinator) if opts["record_problems"]
@@ -429,7 +479,7 @@ class PlatoonMethod(Method):
         members = (lead.id, *guided) + ((trailing,) if trailing else ())
         replan = self.opts["replan_period_s"]
         act = _Active(rec, plan, lead.id, trailing, guided, lead.approach, not plan.fallback,
-                      snap.time_s + replan if replan else math.inf)
+                      snap.time_s + replan if replan else math.inf, formed_ids=psnap.vehicle_ids)
         if plan.fallback:
             reason = d.fallback_reason or "fallback"
             rec.fallbacks += 1
@@ -446,6 +496,26 @@ class PlatoonMethod(Method):
         for vid in members:
             self.member_of[vid] = lead.id
         return True
+
+    def _replan_trigger(self, snap: "Snapshot", lead: "VehicleState", act: _Active) -> str | None:
+        """Why the event-triggered check must re-plan ("members", "position", "speed"), or None
+        while the measured platoon is still on its plan."""
+        formed = self._form(snap, lead)
+        if formed is None or formed[0].vehicle_ids != act.formed_ids:
+            return "members"
+        tol_m, tol_mps = self.opts["replan_tolerance_m"], self.opts["replan_tolerance_mps"]
+        for vid in act.formed_ids:
+            v = snap.vehicles.get(vid)
+            state = plan_state_at(act.plan, vid, snap.time_s)
+            if v is None or state is None:
+                continue
+            dx, dv = -float(v.dist_to_stop_m) - state[0], float(v.speed_mps) - state[1]
+            for cause, dev, tol in (("position", dx, tol_m), ("speed", dv, tol_mps)):
+                if tol is not None and abs(dev) > tol:
+                    log.debug("t=%.1f platoon %s: re-plan, %s %s off its plan by %+.2f (x %+.2f m, "
+                              "v %+.2f m/s)", snap.time_s, act.lead_id, vid, cause, dev, dx, dv)
+                    return cause
+        return None
 
     def _release_members(self, act: _Active, keep: set[str] = frozenset()) -> None:
         for vid, owner in list(self.member_of.items()):
@@ -514,6 +584,13 @@ class PlatoonMethod(Method):
                         if vid and vid in vehicles:
                             actuator.release(vid)
             elif t >= act.next_replan_s and far_enough:
+                trigger = self._replan_trigger(snap, lead, act) if self.event_triggered else "period"
+                if trigger is None:
+                    self.counts["replans_skipped"] += 1
+                    act.next_replan_s = t + float(self.opts["replan_period_s"])
+                    continue
+                if self.event_triggered:
+                    self.replan_triggers[trigger] = self.replan_triggers.get(trigger, 0) + 1
                 self.counts["replans"] += 1
                 self._plan(snap, lead, act)
         # 3. new platoons: a CAV in a CZ that leads nothing and is in no platoon
@@ -600,6 +677,9 @@ class PlatoonMethod(Method):
             **self.counts,
             "fallback_reasons": dict(sorted(self.fallback_reasons.items())),
             "replan_period_s": self.opts["replan_period_s"],
+            "replan_tolerance_m": self.opts["replan_tolerance_m"],
+            "replan_tolerance_mps": self.opts["replan_tolerance_mps"],
+            "replan_triggers": dict(sorted(self.replan_triggers.items())),
             "solve_ms_median": round(statistics.median(solve_ms), 3) if solve_ms else None,
             "solve_ms_max": round(max(solve_ms), 3) if solve_ms else None,
             "solve_ms_total": round(sum(solve_ms), 3),

@@ -7,7 +7,7 @@ compare across machines.
 
 - *plain SUMO*: the same SUMO command line (outputs, collision checks, step length) stepped through
   libsumo with no listener, no BLOV and no method;
-- *none / 1+n / 1+n+1 / 1+n+1_receding*: :func:`controller.runner.run_one` on the same demand
+- *none / 1+n / 1+n+1 / 1+n+1_receding / 1+n+1_triggered* (event-triggered receding horizon): :func:`controller.runner.run_one` on the same demand
   (snapshot, BLOV for HDVs, method, metrics and run folder included).
 """
 
@@ -33,6 +33,8 @@ SIM_METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     "1+n": ("1+n", {}),
     "1+n+1": ("1+n+1", {}),
     "1+n+1_receding": ("1+n+1", {"replan_period_s": 2.0}),
+    "1+n+1_triggered": ("1+n+1", {"replan_period_s": 2.0, "replan_tolerance_m": 1.0,
+                                  "replan_tolerance_mps": 0.5}),
 }
 
 _CHILD = r"""

@@ -24,7 +24,8 @@ instance of each n at the 25 s horizon (or the first horizon given).
 Simulation (``controller.simbench``; skipped with ``--no-sim``): simulated seconds per wall
 second of a four-approach steady flow (500 veh/h per approach, MPR 0.5; one hour, 120 s with
 ``--quick``) at 0.1 s steps for plain SUMO (same command line, no controller) and for ``none``,
-``1+n``, ``1+n+1`` and ``1+n+1`` with a 2 s receding horizon, one after another, each in a fresh
+``1+n``, ``1+n+1``, ``1+n+1`` with a 2 s receding horizon, and ``1+n+1`` with the 2 s check
+re-planning only off the plan (1 m, 0.5 m/s tolerances), one after another, each in a fresh
 process, with its ratio to plain SUMO and its peak resident memory; and the wall time of the same
 batch at ``--jobs 1`` and ``--jobs 2``.
 
@@ -82,7 +83,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="skip the solver benchmarks (OCP and particle swarm)")
     p.add_argument("--sim-methods", nargs="+", default=None,
                    choices=list(SIM_METHODS),
-                   help="runs of the throughput benchmark (default: all four)")
+                   help="runs of the throughput benchmark (default: all)")
     p.add_argument("--sim-end", type=float, default=None,
                    help="simulated seconds of the throughput runs (default 3600, 120 with --quick)")
     p.add_argument("-v", "--verbose", action="store_true")

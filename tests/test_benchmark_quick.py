@@ -24,11 +24,12 @@ def test_benchmark_quick_writes_all_sections(tmp_path):
     assert data["pso"] and all(r["objective"] > 0 for r in data["pso"])
     sim = data["sim"]
     assert sim["plain_sumo_sim_s_per_wall_s"] > 1.0          # faster than real time on any machine
-    assert set(sim["ratio_to_plain"]) == {"none", "1+n", "1+n+1", "1+n+1_receding"}
+    assert set(sim["ratio_to_plain"]) == {"none", "1+n", "1+n+1", "1+n+1_receding",
+                                        "1+n+1_triggered"}
     assert all(r > 0 for r in sim["ratio_to_plain"].values())
     assert all(sim["runs"][m]["collisions"] == 0 for m in sim["ratio_to_plain"])
     # controlled runs split their wall time: solver calls and solver builds are parts of it
-    for m in ("1+n", "1+n+1", "1+n+1_receding"):
+    for m in ("1+n", "1+n+1", "1+n+1_receding", "1+n+1_triggered"):
         r = sim["runs"][m]
         assert r["solve_s_total"] >= 0 and r["build_s_total"] >= 0
         assert r["solve_s_total"] + r["build_s_total"] < r["wall_s"]

@@ -136,19 +136,39 @@ def test_controlled_platoons_idle_less_than_uncontrolled(runs):
     assert idle["1+n+1"] < idle["none"], idle
 
 
-def test_receding_horizon_replans_with_warm_start(tmp_path):
-    """Receding horizon with warm starts; the recorded plan problems replay to the same solves."""
-    from cloud_coordinator.problems import coordinator_for, read_problems, replay
+RECEDING = {"periodic": {"replan_period_s": 2.0, "record_problems": True},
+            "triggered": {"replan_period_s": 2.0, "replan_tolerance_m": 1.0,
+                          "replan_tolerance_mps": 0.5}}
+
+
+@pytest.fixture(scope="module")
+def receding_runs(tmp_path_factory) -> dict[str, Path]:
+    """The same demand with the periodic and the event-triggered receding horizon."""
     from sumo_scenarios.demand import platoon_demand
 
-    demand = platoon_demand(NET, tmp_path / "rh.rou.xml", size=5, mpr=0.5, seed=5, cycles=1,
+    base = tmp_path_factory.mktemp("receding")
+    demand = platoon_demand(NET, base / "rh.rou.xml", size=5, mpr=0.5, seed=5, cycles=1,
                             approaches=["N", "E"], lead_offset_m=400.0)
-    cfg = tmp_path / "rh.json"
-    cfg.write_text(json.dumps({"method_options": {"replan_period_s": 2.0, "record_problems": True}}))
-    proc = _batch(["--scenario", "intersection", "--demand", str(demand), "--method", "1+n+1",
-                   "--config", str(cfg), "--end", "120", "--out", str(tmp_path / "out")])
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    m = _metrics(tmp_path / "out" / "rh__1+n+1__seed1")
+
+    def one(mode: str) -> subprocess.CompletedProcess:
+        cfg = base / f"{mode}.json"
+        cfg.write_text(json.dumps({"method_options": RECEDING[mode]}))
+        return _batch(["--scenario", "intersection", "--demand", str(demand), "--method", "1+n+1",
+                       "--config", str(cfg), "--end", "120", "--out", str(base / mode)])
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        procs = dict(zip(RECEDING, pool.map(one, RECEDING)))
+    for mode, proc in procs.items():
+        assert proc.returncode == 0, f"{mode}: {proc.stdout}\n{proc.stderr}"
+    return {mode: base / mode / "rh__1+n+1__seed1" for mode in RECEDING}
+
+
+def test_receding_horizon_replans_with_warm_start(receding_runs):
+    """Receding horizon with warm starts; the recorded plan problems replay to the same solves."""
+    from cloud_coordinator.problems import coordinator_for, read_problems, replay
+
+    folder = receding_runs["periodic"]
+    m = _metrics(folder)
     mm = m["method_metrics"]
     assert mm["replan_period_s"] == 2.0
     assert mm["replans"] >= 5
@@ -157,7 +177,7 @@ def test_receding_horizon_replans_with_warm_start(tmp_path):
     assert all(p["plan_speed_error_max_mps"] is None or p["plan_speed_error_max_mps"] < 0.02
                for p in mm["platoons"])
     # every coordinator call was recorded, the replans with the plan that gave their warm start
-    header, problems = read_problems(tmp_path / "out" / "rh__1+n+1__seed1" / "plan_problems.jsonl")
+    header, problems = read_problems(folder / "plan_problems.jsonl")
     assert header["method"] == "1+n+1" and header["options"]["time_budget_s"] == 10.0
     assert len(problems) == mm["plan_problems"] == mm["plans"]
     # a re-plan re-forms the platoon from its own members (none leave in this run), and a
@@ -175,6 +195,29 @@ def test_receding_horizon_replans_with_warm_start(tmp_path):
         [(p.recorded["status"], p.recorded["iterations"]) for p in problems]
     assert [r.warm for r in results] == [p.recorded["warm_started"] for p in problems]
     assert sum(r.warm for r in results) >= 3
+
+
+def test_event_triggered_receding_replans_only_when_the_platoon_leaves_its_plan(receding_runs):
+    """With tolerances, the periodic check keeps a plan the platoon still follows: fewer
+    re-plans than the periodic receding horizon on the same demand, each with a cause, and the
+    same safety."""
+    periodic = _metrics(receding_runs["periodic"])["method_metrics"]
+    m = _metrics(receding_runs["triggered"])
+    mm = m["method_metrics"]
+    assert (mm["replan_tolerance_m"], mm["replan_tolerance_mps"]) == (1.0, 0.5)
+    assert mm["replans_skipped"] > 0
+    assert mm["plans"] < periodic["plans"], (mm["plans"], periodic["plans"])
+    triggers = mm["replan_triggers"]
+    assert set(triggers) <= {"members", "position", "speed"}
+    # every periodic check either re-planned for a cause or was skipped; retries after a
+    # fallback and missed-window re-plans are the only other re-plans
+    assert sum(triggers.values()) + mm["fallbacks"] + mm["missed_window_replans"] >= mm["replans"]
+    assert periodic["replans_skipped"] == 0 and periodic["replan_triggers"] == {}
+    safety = m["safety"]
+    assert safety["collisions"] == 0 and safety["emergency_braking"] == 0 and safety["teleports"] == 0
+    assert mm["leads_arrived"] > 0
+    assert all(p["plan_speed_error_max_mps"] is None or p["plan_speed_error_max_mps"] < 0.02
+               for p in mm["platoons"])
 
 
 def test_users_own_network_with_mpr_runs_with_the_same_command(tmp_path):

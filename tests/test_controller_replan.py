@@ -1,0 +1,69 @@
+"""Event-triggered re-planning: the plan's state at any time, and the method's options.
+
+The closed-loop behaviour (fewer re-plans than the periodic receding horizon, no collisions) is
+tested in real SUMO in ``tests/test_closed_loop.py``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cloud_coordinator import Params
+from cloud_coordinator.coordinator import Plan
+from controller.errors import ConfigError
+from controller.methods import create_method
+from controller.platoon_control import plan_state_at
+
+
+def _plan(accel_mps2: float = 0.8) -> Plan:
+    """A lead CAV with constant acceleration from 10 m/s at x = -200 m; a guided vehicle predicted
+    at 9 m/s from x = -225 m."""
+    t = np.linspace(100.0, 110.0, 11)
+    tau = t - t[0]
+    x = -200.0 + 10.0 * tau + 0.5 * accel_mps2 * tau**2
+    v = 10.0 + accel_mps2 * tau
+    gx = np.column_stack([-225.0 + 9.0 * tau])
+    gv = np.column_stack([np.full_like(t, 9.0)])
+    return Plan("1+n", "lead", None, ("hdv",), t, np.full(10, accel_mps2), v, x, None, None, None,
+                gx, gv, 11.0, float(t[-1]), None, False)
+
+
+def test_plan_state_is_exact_between_nodes_for_constant_acceleration():
+    plan = _plan(0.8)
+    for t_abs in (100.0, 100.37, 104.5, 109.99):
+        tau = t_abs - 100.0
+        x, v = plan_state_at(plan, "lead", t_abs)
+        assert x == pytest.approx(-200.0 + 10.0 * tau + 0.4 * tau**2, abs=1e-9)
+        assert v == pytest.approx(10.0 + 0.8 * tau, abs=1e-9)
+    # linear interpolation of the positions would be off by a dt^2 / 8 = 0.1 m here
+    x_mid, _ = plan_state_at(plan, "lead", 100.5)
+    assert abs(x_mid - (-200.0 + 5.0 + 0.4 * 0.25)) < 1e-9
+
+
+def test_plan_state_outside_the_grid_and_for_other_vehicles():
+    plan = _plan(0.8)
+    x_end, v_end = float(plan.lead_position[-1]), float(plan.lead_speed[-1])
+    assert plan_state_at(plan, "lead", 113.0) == pytest.approx((x_end + 3.0 * v_end, v_end))
+    assert plan_state_at(plan, "lead", 90.0) == pytest.approx((-200.0, 10.0))
+    # a guided vehicle's state is its prediction
+    assert plan_state_at(plan, "hdv", 105.0) == pytest.approx((-225.0 + 9.0 * 5.0, 9.0))
+    assert plan_state_at(plan, "someone_else", 105.0) is None
+
+
+@pytest.mark.parametrize("options, match", [
+    ({"replan_tolerance_m": 1.0}, "needs 'replan_period_s'"),
+    ({"replan_period_s": 2.0, "replan_tolerance_m": -1.0}, "'replan_tolerance_m' must be a number > 0"),
+    ({"replan_period_s": 2.0, "replan_tolerance_mps": "fast"}, "'replan_tolerance_mps' must be a number"),
+    ({"replan_period_s": 2.0, "replan_tolerance_mps": True}, "'replan_tolerance_mps' must be a number"),
+    ({"replan_period_s": 2.0, "replan_tolerance_m": float("nan")}, "'replan_tolerance_m' must be"),
+])
+def test_bad_tolerances_are_refused_naming_the_option(options, match):
+    with pytest.raises(ConfigError, match=match):
+        create_method("1+n+1", Params(), options)
+
+
+def test_tolerances_switch_the_event_triggered_mode_on():
+    assert not create_method("1+n+1", Params(), {"replan_period_s": 2.0}).event_triggered
+    assert create_method("1+n", Params(), {"replan_period_s": 2.0,
+                                           "replan_tolerance_mps": 0.5}).event_triggered
