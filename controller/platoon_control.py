@@ -12,7 +12,8 @@ into the per-step controller:
    (:func:`controller.signal.link_green_windows`, not a hard-coded cycle).
 3. **Platoon ahead.** The vehicle directly ahead of the lead is predicted: from its own platoon's
    plan when it has one (planned CAV or predicted guided vehicle), otherwise by a simple model
-   (towards v*, held at the line until its green). The prediction goes to the OCP, which keeps the
+   (towards v*, held at the line until its green, and queued behind the vehicles ahead of it by
+   Newell's simplified car-following, :data:`NEWELL_WAVE_TIME_S`). The prediction goes to the OCP, which keeps the
    lead at SUMO's Krauss safe gap behind it (a soft constraint), and the green window handed to
    eq. 22 starts no earlier than its arrival plus one equilibrium headway time d*/v*, nor earlier
    than the lead's own fastest arrival with a_max.
@@ -214,16 +215,35 @@ def _arrival_time(t: np.ndarray, x: np.ndarray, v: np.ndarray) -> float:
     return float(t[-1] + (-float(x[-1])) / max(float(v[-1]), 0.5))
 
 
+NEWELL_WAVE_TIME_S = 1.0
+"""Wave time tau [s] of the prediction of vehicles that no plan covers: Newell's simplified
+car-following (Newell 2002), ``x_i(t) <= x_{i-1}(t - tau) - delta`` with ``delta`` the standstill
+spacing (leader's length + follower's minGap). 1 s is SUMO's default Krauss tau; with delta = 7.5 m
+it is a backward wave of 27 km/h, inside the range Newell gives."""
+
+
 def _free_vehicle_prediction(t0: float, x0: float, v0: float, green_s: float, v_target: float,
                              horizon_s: float, dt: float = 0.5, accel: float = 1.0,
-                             decel: float = 3.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                             decel: float = 3.0, leader: AheadTrajectory | None = None,
+                             spacing_m: float = 7.5, wave_time_s: float = NEWELL_WAVE_TIME_S
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A simple prediction of a vehicle no plan covers (t, x, v): it tends to ``v_target`` at
-    ``accel``, and stops (braking at most ``decel``) before the stop line until ``green_s``."""
+    ``accel``, and stops (braking at most ``decel``) before the stop line until ``green_s``.
+
+    With a ``leader`` (the predicted vehicle ahead of it) it also stays behind it by Newell's
+    rule, ``x(t) <= x_leader(t - tau) - spacing``, driving at the leader's speed of ``t - tau``
+    while the rule binds (a vehicle that starts closer keeps its gap rather than stopping), and
+    never closer than ``spacing`` to the leader's position at ``t``: it queues behind a stopped
+    leader instead of at the line, and leaves the queue one wave time after it."""
     n = int(math.ceil(horizon_s / dt)) + 1
     t = t0 + dt * np.arange(n)
     x = np.empty(n)
     v = np.empty(n)
     x[0], v[0] = x0, max(0.0, v0)
+    if leader is not None:
+        newell_x, newell_v = leader.at(t - wave_time_s)
+        newell_x = newell_x - spacing_m
+        hard_x = leader.at(t)[0] - spacing_m
     for k in range(1, n):
         vk, xk = v[k - 1], x[k - 1]
         a = float(np.clip((v_target - vk) / dt, -decel, accel))
@@ -234,6 +254,12 @@ def _free_vehicle_prediction(t0: float, x0: float, v0: float, green_s: float, v_
         xn = xk + 0.5 * (vk + vn) * dt
         if t[k - 1] < green_s and xk < 0.0:
             xn = min(xn, -0.5) if xk <= -0.5 else xk
+            if xn == xk:
+                vn = 0.0
+        if leader is not None and xn > newell_x[k]:
+            v_lead = float(newell_v[k])
+            xn = min(xn, max(float(newell_x[k]), xk + v_lead * dt), float(hard_x[k]))
+            xn, vn = max(xn, xk), min(vn, v_lead)
             if xn == xk:
                 vn = 0.0
         x[k], v[k] = xn, vn
@@ -350,24 +376,38 @@ class PlatoonMethod(Method):
         """Predicted trajectory of the vehicle directly ahead of the lead on its approach.
 
         From its own platoon's plan when one covers it (planned CAV or predicted guided vehicle);
-        otherwise :func:`_free_vehicle_prediction` towards v*, held at the line until its green.
+        otherwise :func:`_free_vehicle_prediction` towards v*, held at the line until its green
+        and queued behind the prediction of the vehicle ahead of it (predicted the same way,
+        from the stop line back: a queue at the red is predicted as a queue).
         """
-        ahead = self._vehicle_ahead(snap, lead)
-        if ahead is None:
-            return None
-        owner = self.member_of.get(ahead.id)
+        chain = [v for v in snap.approach_vehicles(lead.approach)
+                 if v.dist_to_stop_m < lead.dist_to_stop_m - 1e-6]   # nearest the line first
+        predicted: AheadTrajectory | None = None
+        previous = None
+        for v in chain:
+            predicted = self._predict_vehicle(snap, v, predicted,
+                                              None if previous is None else previous.length_m)
+            previous = v
+        return predicted
+
+    def _predict_vehicle(self, snap: "Snapshot", vehicle: "VehicleState",
+                         leader: AheadTrajectory | None, leader_length_m: float | None
+                         ) -> AheadTrajectory:
+        owner = self.member_of.get(vehicle.id)
         if owner is not None and owner in self.active and self.active[owner].following:
             plan = self.active[owner].plan
-            arrays = _plan_arrays(plan, ahead.id)
+            arrays = _plan_arrays(plan, vehicle.id)
             if arrays is not None:
-                return AheadTrajectory(ahead.id, plan.t_grid, arrays[0], np.maximum(arrays[1], 0.0),
-                                       ahead.length_m)
-        info = self.context.signal_windows(ahead.id) if self.context is not None else None
+                return AheadTrajectory(vehicle.id, plan.t_grid, arrays[0],
+                                       np.maximum(arrays[1], 0.0), vehicle.length_m)
+        info = self.context.signal_windows(vehicle.id) if self.context is not None else None
         green = info.windows[0][0] if info is not None and info.windows else snap.time_s
-        t, x, v = _free_vehicle_prediction(snap.time_s, -float(ahead.dist_to_stop_m), float(ahead.speed_mps),
-                                           green, self.coordinator.v_star,
-                                           self.coordinator.options.max_horizon_s)
-        return AheadTrajectory(ahead.id, t, x, v, ahead.length_m)
+        spacing = (leader_length_m or 0.0) + float(vehicle.min_gap_m)
+        t, x, v = _free_vehicle_prediction(snap.time_s, -float(vehicle.dist_to_stop_m),
+                                           float(vehicle.speed_mps), green, self.coordinator.v_star,
+                                           self.coordinator.options.max_horizon_s,
+                                           leader=leader, spacing_m=max(spacing, 1.0))
+        return AheadTrajectory(vehicle.id, t, x, v, vehicle.length_m)
 
     def _form(self, snap: "Snapshot", lead: "VehicleState") -> tuple[Any, list[str]] | None:
         lane = [v for v in snap.approach_vehicles(lead.approach)
