@@ -13,10 +13,10 @@ into the per-step controller:
 3. **Platoon ahead.** The vehicle directly ahead of the lead is predicted: from its own platoon's
    plan when it has one (planned CAV or predicted guided vehicle), otherwise by a simple model
    (towards v*, held at the line until its green, and queued behind the vehicles ahead of it by
-   Newell's simplified car-following, :data:`NEWELL_WAVE_TIME_S`). The prediction goes to the OCP, which keeps the
-   lead at SUMO's Krauss safe gap behind it (a soft constraint), and the green window handed to
-   eq. 22 starts no earlier than its arrival plus one equilibrium headway time d*/v*, nor earlier
-   than the lead's own fastest arrival with a_max.
+   Newell's simplified car-following, :data:`NEWELL_WAVE_TIME_S`). The prediction goes to the
+   OCP, which keeps the lead at SUMO's Krauss safe gap behind it (a soft constraint), and the
+   green window handed to eq. 22 starts no earlier than its arrival plus one equilibrium headway
+   time d*/v*, nor earlier than the lead's own fastest arrival with a_max.
 4. **Plan** (eq. 8-22, :meth:`Coordinator.plan`), then each simulation step the controlled CAVs get
    ``setSpeed(plan speed at the end of the next step)`` with SUMO's checks on (speedMode 31); each
    step where SUMO overrode the command is counted by the actuator under the method's name.
