@@ -133,6 +133,9 @@ class PlatoonRecord:
     plan_speed_error_mps: list[float] = field(default_factory=list)
     """|SUMO speed - planned speed| of the controlled CAVs at every step their command was not
     overridden (summarised at the end)."""
+    override_deficit_mps: list[float] = field(default_factory=list)
+    """Planned speed - SUMO speed of the controlled CAVs at every step SUMO overrode their
+    command (summarised at the end: how much, not only how often)."""
 
     @property
     def arrived_in_window(self) -> bool | None:
@@ -686,6 +689,8 @@ class PlatoonMethod(Method):
                     act.record.lead_overrides += 1
                 else:
                     act.record.trailing_overrides += 1
+                act.record.override_deficit_mps.append(
+                    plan.commanded_speed(vid, snap.time_s) - v.speed_mps)
                 continue
             act.record.plan_speed_error_mps.append(abs(v.speed_mps - plan.commanded_speed(vid, snap.time_s)))
         self._commanded = {}
@@ -704,12 +709,17 @@ class PlatoonMethod(Method):
         for act in list(self.active.values()):
             act.record.end_reason = act.record.end_reason or "run_ended"
         solve_ms = [s for r in self.records for s in r.solve_ms]
+        deficits = [d for r in self.records for d in r.override_deficit_mps]
         iters = [i for r in self.records for i in r.iterations if i >= 0]
         arrived = [r.arrived_in_window for r in self.records if r.arrived_in_window is not None]
         rows = []
         for r in self.records:
             row = asdict(r)
             errs = row.pop("plan_speed_error_mps")
+            row_deficits = row.pop("override_deficit_mps")
+            row["override_deficit_median_mps"] = (round(statistics.median(row_deficits), 4)
+                                                  if row_deficits else None)
+            row["override_deficit_max_mps"] = round(max(row_deficits), 4) if row_deficits else None
             row["arrived_in_window"] = r.arrived_in_window
             row["plan_speed_error_max_mps"] = round(max(errs), 4) if errs else None
             rows.append(row)
@@ -727,6 +737,8 @@ class PlatoonMethod(Method):
             "iterations_median": statistics.median(iters) if iters else None,
             "leads_arrived_in_window": sum(bool(a) for a in arrived),
             "leads_arrived": len(arrived),
+            "override_steps": len(deficits),
+            "override_deficit_median_mps": round(statistics.median(deficits), 4) if deficits else None,
             "platoons": rows,
             **({} if self.problem_recorder is None else
                {"plan_problems": len(self.problem_recorder.problems)}),

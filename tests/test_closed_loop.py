@@ -89,6 +89,23 @@ def test_cav_speeds_follow_plans_where_sumo_did_not_intervene(runs, method):
         assert p["plan_speed_error_max_mps"] < 0.02, p
 
 
+@pytest.mark.parametrize("method", ["1+n", "1+n+1"])
+def test_overrides_are_measured_by_how_much_sumo_slowed_the_plan(runs, method):
+    """Every overridden step has a speed deficit above the actuator's tolerance (1e-3 m/s)."""
+    mm = _metrics(runs[method])["method_metrics"]
+    steps = 0
+    for p in mm["platoons"]:
+        n = p["lead_overrides"] + p["trailing_overrides"]
+        steps += n
+        if n == 0:
+            assert p["override_deficit_max_mps"] is None and p["override_deficit_median_mps"] is None
+        else:
+            assert abs(p["override_deficit_max_mps"]) > 1e-3, p
+            assert p["override_deficit_median_mps"] <= p["override_deficit_max_mps"]
+    assert mm["override_steps"] == steps
+    assert (mm["override_deficit_median_mps"] is None) == (steps == 0)
+
+
 def test_lead_cav_reaches_stop_line_inside_its_planned_green(runs):
     m = _metrics(runs["1+n+1"])
     platoons = [p for p in m["method_metrics"]["platoons"] if p["lead_cross_s"] is not None]
