@@ -366,15 +366,6 @@ class PlatoonMethod(Method):
         return PlanVehicle(v.id, v.kind, -float(v.dist_to_stop_m), max(0.0, float(v.speed_mps)),
                            float(v.accel_mps2))
 
-    def _vehicle_ahead(self, snap: "Snapshot", lead: "VehicleState") -> "VehicleState | None":
-        ahead = None
-        for v in snap.approach_vehicles(lead.approach):
-            if v.dist_to_stop_m < lead.dist_to_stop_m - 1e-6:
-                ahead = v          # sorted nearest first: keep the last one before the lead
-            else:
-                break
-        return ahead
-
     def _predict_ahead(self, snap: "Snapshot", lead: "VehicleState") -> AheadTrajectory | None:
         """Predicted trajectory of the vehicle directly ahead of the lead on its approach.
 
