@@ -11,7 +11,8 @@ simply change the next result; the Coordinator starts cold when a platoon's memb
 * vehicles ahead of the first CAV are not in any platoon (free HDVs);
 * a platoon starts at a CAV (the lead). Vehicles behind it join as guided vehicles until the
   next CAV (which closes the platoon as its trailing CAV in "1+n+1" mode), a gap larger than
-  ``max_gap_m`` (out of range), or ``max_guided`` guided vehicles;
+  ``max_gap_m`` (out of range, :data:`GUIDANCE_RANGE_M` by default), or ``max_guided`` guided
+  vehicles;
 * a CAV met while the platoon has fewer than ``min_guided`` guided vehicles becomes a guided
   vehicle itself (the paper treats guided CAVs as HDVs);
 * "1+n+1" mode: a CAV belongs to one platoon only, so the next platoon starts at the next CAV
@@ -30,6 +31,15 @@ from enum import Enum
 from typing import Iterable, Sequence
 
 import numpy as np
+
+
+GUIDANCE_RANGE_M = 30.0
+"""Default ``max_gap_m`` [m]: the largest front-bumper headway at which a vehicle still counts as
+following the one ahead, h_c + 10 m. BLOV's forward term (eq. 4) is saturated beyond about
+h_c + 5 m (its slope there is below 2e-4 of its peak at h_c), so a vehicle farther back does not
+respond to its leader at all; putting it into the platoon makes the OCP brake the lead to wait for
+it (measured: a lead planned to a standstill for an HDV 97 m behind). Not in the paper, whose
+platoons start at headways of 19-25 m."""
 
 
 class PlatoonFormationError(ValueError):
@@ -153,7 +163,7 @@ def _check_lane(vehicles: Sequence[VehicleState]) -> None:
 
 
 def form_platoons(vehicles: Iterable[VehicleState], method: str = "1+n+1", *,
-                  max_guided: int = 20, min_guided: int = 0, max_gap_m: float = 100.0,
+                  max_guided: int = 20, min_guided: int = 0, max_gap_m: float = GUIDANCE_RANGE_M,
                   stop_line_m: float = 0.0) -> list[PlatoonSnapshot]:
     """Form platoons from one lane's vehicles, ordered front to back (see module docstring).
 

@@ -76,7 +76,7 @@ from cloud_coordinator.coordinator import CoordinatorOptions, Plan
 from cloud_coordinator.ocp import OcpOptions
 from cloud_coordinator.problems import ProblemRecorder
 from cloud_coordinator.solvers import SolverOptions
-from cloud_coordinator.platoon import VehicleState as PlanVehicle
+from cloud_coordinator.platoon import GUIDANCE_RANGE_M, VehicleState as PlanVehicle
 
 from .blov import blov_speed_commands
 from .errors import ConfigError
@@ -281,7 +281,7 @@ class PlatoonMethod(Method):
         "replan_tolerance_mps": None,
         "max_guided": 20,
         "min_guided": 0,
-        "max_gap_m": 100.0,
+        "max_gap_m": GUIDANCE_RANGE_M,
         "time_budget_s": 10.0,
         "n_intervals": None,
         "retry_period_s": 2.0,

@@ -6,6 +6,8 @@ from cloud_coordinator import (
     Params, PlatoonFormationError, PlatoonSnapshot, SignalWindow, TerminalTimeError,
     VehicleState, form_platoons, terminal_time,
 )
+from cloud_coordinator.models import ov_forward
+from cloud_coordinator.platoon import GUIDANCE_RANGE_M
 
 P = Params()
 V_STAR = 11.72574874916329
@@ -155,3 +157,26 @@ def test_vehicle_state_validation():
         VehicleState("a", "truck", -5.0, 1.0)
     with pytest.raises(PlatoonFormationError, match="lead"):
         PlatoonSnapshot(VehicleState("a", "HDV", -5.0, 1.0))
+
+
+def test_default_guidance_range_ends_platoon_between_25_and_35_m():
+    # headways 25 m (BLOV-coupled side of the range) and 35 m (beyond it)
+    veh = [VehicleState("C0", "CAV", -10.0, 10.0), VehicleState("H1", "HDV", -35.0, 10.0),
+           VehicleState("H2", "HDV", -70.0, 10.0), VehicleState("C3", "CAV", -90.0, 10.0)]
+    pls = form_platoons(veh)
+    assert [ids(p) for p in pls] == [(["C0"], ["H1"], None), (["C3"], [], None)]
+    assert [ids(p) for p in form_platoons(veh, max_gap_m=100.0)] == [(["C0"], ["H1", "H2"], "C3")]
+
+
+def test_guidance_range_lies_where_blov_no_longer_couples_follower_to_leader():
+    # the default range must not cut platoons where V_F (eq. 4) still responds to the headway:
+    # its slope 5 m inside the range is below 1e-3 of the peak slope (at h_c)
+    prm = Params()
+
+    def slope(x):
+        return (ov_forward(x + 1e-4, prm) - ov_forward(x - 1e-4, prm)) / 2e-4
+
+    peak = slope(prm.h_c_m)
+    assert peak > 1.0
+    assert abs(slope(GUIDANCE_RANGE_M - 5.0)) < 1e-3 * peak
+    assert GUIDANCE_RANGE_M > prm.h_c_m
