@@ -62,6 +62,8 @@ CONTROLLED = ("1+n", "1+n+1")
 #: ids of the generated platoon vehicles on approach N: p<k>_N_<ii>
 PLATOON_ID = re.compile(r"^p(\d+)_N_(\d+)$")
 APPROACH_LANE = "N2C_0"
+PAPER_MAX_GAP_M = 100.0
+"""``max_gap_m`` of the reproduction's runs [m]: wide, so that each generated platoon is formed whole."""
 #: gasoline density used only to show SUMO's HBEFA fuel mass as a volume [g/L]
 GASOLINE_G_PER_L = 745.0
 
@@ -170,7 +172,10 @@ class Job:
 def _method_options(method: str, size: int, budget: float) -> dict[str, Any]:
     if method == "none":
         return {}
-    return {"min_guided": size - 2, "max_guided": max(size - 2, 1), "time_budget_s": float(budget)}
+    # the whole generated platoon is one platoon, as in the paper: its headways start at
+    # 19-25 m but may open past the default guidance range (30 m) before it is formed
+    return {"min_guided": size - 2, "max_guided": max(size - 2, 1), "max_gap_m": PAPER_MAX_GAP_M,
+            "time_budget_s": float(budget)}
 
 
 def _cost(method: str, size: int, cycles: int) -> float:
