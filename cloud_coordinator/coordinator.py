@@ -450,12 +450,10 @@ def _rk4_numpy(model: PlatoonModel, x: np.ndarray, u: np.ndarray, dt: float,
 def _fuel_smoothing_error(model: PlatoonModel, traj: OcpTrajectory, horizon: float,
                           eps: float, eps_a: float) -> float:
     dt = horizon / len(traj.controls)
-    total = 0.0
-    for k, u in enumerate(traj.controls):
-        s = traj.states[k]
-        total += abs(float(model.fuel_rate(s, u, eps, eps_a))
-                     - float(model.fuel_rate(s, u, None))) * dt
-    return total
+    states, controls = traj.states[:-1].T, np.asarray(traj.controls).T  # one column per node
+    smooth = model.fuel_rate(states, controls, eps, eps_a)
+    exact = model.fuel_rate(states, controls, None)
+    return float(np.sum(np.abs(smooth - exact)) * dt)
 
 
 def _shift(ocp: PlatoonOCP, warm: WarmStart, t_grid: np.ndarray, x_init: np.ndarray,

@@ -539,9 +539,9 @@ class PlatoonOCP:
                 u.append(ut)
             u = np.clip(np.array(u), prm.a_min_mps2, prm.a_max_mps2)
             controls.append(u)
-            inner.append([np.asarray(self.step_function(x, u, t * dt)[0]).reshape(-1)
-                          for t in self.tau[1:-1]])
-            x = np.asarray(self.step_function(x, u, dt)[0]).reshape(-1)
+            points = np.asarray(self._interval_points(x, u, dt))  # (n_states, len(tau) - 1)
+            inner.append(list(points[:, :-1].T))
+            x = points[:, -1].copy()
             states.append(x.copy())
         states_arr, controls_arr = np.array(states), np.array(controls)
         viol = self.violations(states_arr, ahead)
@@ -561,8 +561,9 @@ class PlatoonOCP:
         if n:
             gaps = xs[:, 0:n] - xs[:, 1:n + 1] - L
             out["guided_gap"] = np.maximum(prm.d_safe_m - gaps, 0.0)
-            acc = np.array([np.asarray(mdl.accel_function(s, np.zeros(mdl.n_controls))).reshape(-1)
-                            for s in states[1:]])[:, 1:1 + n]
+            acc = self._mapped(mdl.accel_function, len(states) - 1)(
+                states[1:].T, np.zeros((mdl.n_controls, 1)))
+            acc = np.asarray(acc).T[:, 1:1 + n]
             out["guided_accel"] = np.maximum.reduce([prm.a_min_mps2 - acc, acc - prm.a_max_mps2,
                                                      np.zeros_like(acc)])
             vg = vs[:, 1:1 + n]
@@ -603,11 +604,29 @@ class PlatoonOCP:
     def rollout_defect(self, traj: OcpTrajectory, horizon_s: float) -> float:
         """Largest one-interval difference between the collocation nodes and an RK4 roll-out."""
         dt = horizon_s / self.options.n_intervals
-        worst = 0.0
-        for k, uk in enumerate(traj.controls):
-            nxt = np.asarray(self.step_function(traj.states[k], uk, dt)[0]).reshape(-1)
-            worst = max(worst, float(np.max(np.abs(nxt - traj.states[k + 1]))))
-        return worst
+        nxt = self._mapped(self.step_function, len(traj.controls))(
+            traj.states[:-1].T, np.asarray(traj.controls).T, dt)[0]
+        return float(np.max(np.abs(np.asarray(nxt).T - traj.states[1:]), initial=0.0))
+
+    @cached_property
+    def _interval_points(self) -> ca.Function:
+        """``(X, U, dt) -> [X(tau_1 dt), ..., X(tau_d dt)]``: the roll-out (:attr:`step_function`)
+        to each collocation point of one interval in one call; the last point is the interval's
+        end (tau_d = 1)."""
+        X, U = self.model.symbols
+        dt = ca.SX.sym("dt")
+        return ca.Function("interval_points", [X, U, dt],
+                           [ca.horzcat(*[self.step_function(X, U, t * dt)[0]
+                                         for t in self.tau[1:]])])
+
+    def _mapped(self, function: ca.Function, count: int) -> ca.Function:
+        """``function.map(count)``, built once per (function, count): one call evaluates all
+        nodes (inputs of the original size are broadcast)."""
+        cache = self.__dict__.setdefault("_mapped_functions", {})
+        key = (function.name(), count)
+        if key not in cache:
+            cache[key] = function.map(count)
+        return cache[key]
 
     @cached_property
     def n_variables(self) -> int:

@@ -249,7 +249,7 @@ def _free_vehicle_prediction(t0: float, x0: float, v0: float, green_s: float, v_
         hard_x = leader.at(t)[0] - spacing_m
     for k in range(1, n):
         vk, xk = v[k - 1], x[k - 1]
-        a = float(np.clip((v_target - vk) / dt, -decel, accel))
+        a = min(max((v_target - vk) / dt, -decel), accel)  # np.clip costs 5 us a scalar call
         if t[k - 1] < green_s and xk < 0.0:
             room = max(-xk - 0.5, 0.0)                      # stop half a metre before the line
             a = min(a, (math.sqrt(2.0 * decel * room) - vk) / dt)
