@@ -17,6 +17,12 @@ t = horizon (so t_f - t_0 = horizon). For each solver, n and horizon, over ``--r
   swarm's roll-out evaluator on the plan's controls (one scale for all solvers);
 * max_violation: the largest soft-constraint violation of the cold plan over all families.
 
+Growth (IPOPT): the cold solve at the 25 s horizon (or the first horizon given) for
+``--growth-n`` guided vehicles and each ``--intervals`` N (time steps; 25, 50, 100 by default),
+and the exponents k of least-squares fits ``time ~ n^k`` (over the solver rows, ``--n``) and
+``time ~ N^k`` (over the N rows), of the whole solve and of one iteration (the iteration count
+varies with the instance); k <= 1 is the issue's "linear growth".
+
 The particle swarm (the paper's solver family; own implementation, cloud_coordinator.pso)
 optimises the same control sequence with penalties for ``--pso-budget`` seconds on the seed-0
 instance of each n at the 25 s horizon (or the first horizon given).
@@ -34,8 +40,8 @@ one-hour runs without the hour-long receding-horizon run).
 
 Writes a JSON file (``--out``, default ./benchmark.json; an existing file is kept unless
 ``--overwrite``): ``{"schema", "created_utc", "config", "machine", "ocp": [...], "pso": [...],
-"sim": {...}, "batch": {...}}``. ``--quick`` (n = 2, 4; horizons 15, 25; one
-seed; PSO 2 s; fatrop for n = 2 only) finishes in well under a minute. Exit status 0 on success,
+"growth": {...}, "sim": {...}, "batch": {...}}``. ``--quick`` (n = 2, 4; horizons 15, 25;
+one seed; PSO 2 s; fatrop for n = 2 only; growth n = 2, N = 25, 50) finishes in well under a minute. Exit status 0 on success,
 2 for bad options or an existing output file.
 """
 
@@ -76,6 +82,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--fatrop-max-n", type=int, default=None, help="largest n solved by fatrop")
     p.add_argument("--pso-budget", type=float, default=None, help="PSO wall-clock budget [s]")
     p.add_argument("--pso-particles", type=int, default=200)
+    p.add_argument("--intervals", type=int, nargs="+", default=None,
+                   help="numbers of time steps N of the growth rows (default 25 50 100)")
+    p.add_argument("--growth-n", type=int, default=None,
+                   help="guided vehicles of the growth rows (default 4, 2 with --quick)")
     p.add_argument("--time-budget", type=float, default=300.0,
                    help="per-solve limit [s] (a slower solve is reported as a fallback)")
     p.add_argument("--no-sim", action="store_true", help="skip the simulation benchmarks")
@@ -101,6 +111,8 @@ def _config(args: argparse.Namespace) -> dict:
         "fatrop_max_n": args.fatrop_max_n if args.fatrop_max_n is not None else (2 if quick else 10),
         "pso_budget_s": args.pso_budget or (2.0 if quick else 60.0),
         "pso_particles": args.pso_particles,
+        "intervals": args.intervals or ([25, 50] if quick else [25, 50, 100]),
+        "growth_n": args.growth_n if args.growth_n is not None else (2 if quick else 4),
         "time_budget_s": args.time_budget,
     }
 
@@ -153,11 +165,15 @@ def _controls(plan) -> np.ndarray:
     return np.stack(cols, axis=1)
 
 
-def _coordinator(solver: str, time_budget: float):
+def _coordinator(solver: str, time_budget: float, n_intervals: int | None = None):
+    from dataclasses import replace
+
     from cloud_coordinator import Coordinator, CoordinatorOptions, Params, SolverOptions
     from cloud_coordinator.ocp import OcpOptions
 
     ocp = OcpOptions(transcription="multiple_shooting") if solver == "fatrop" else OcpOptions()
+    if n_intervals is not None:
+        ocp = replace(ocp, n_intervals=n_intervals)
     opts = CoordinatorOptions(ocp=ocp, time_budget_s=time_budget,
                               solver=SolverOptions(backend=solver, max_wall_time_s=time_budget))
     return Coordinator(Params(), "1+n+1", opts)
@@ -217,6 +233,71 @@ def run_ocp(cfg: dict, log: logging.Logger) -> list[dict]:
                     "fallbacks": sum(bool(r["fallback"]) for r in runs), "runs": runs,
                 })
     return rows
+
+
+def growth_exponent(sizes, times) -> float | None:
+    """Least-squares slope k of log(time) against log(size): time ~ size^k (None if < 2 sizes)."""
+    pts = [(float(x), float(t)) for x, t in zip(sizes, times)
+           if x is not None and x > 0 and t is not None and t > 0]
+    if len({x for x, _ in pts}) < 2:
+        return None
+    x, t = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+    return float(np.polyfit(x, t, 1)[0])
+
+
+def _per_iteration(row: dict) -> float | None:
+    if row.get("cold_ms_median") is None or not row.get("iterations"):
+        return None
+    return row["cold_ms_median"] / row["iterations"]
+
+
+def run_growth(cfg: dict, ocp_rows: list[dict], log: logging.Logger) -> dict:
+    """Cold solves over N (time steps) at one n, and the growth exponents in n and in N."""
+    horizon = 25.0 if 25.0 in cfg["horizons_s"] else cfg["horizons_s"][0]
+    n = cfg["growth_n"]
+    rows = []
+    for N in cfg["intervals"]:
+        coord = _coordinator("ipopt", cfg["time_budget_s"], N)
+        coord.prepare([n])
+        runs = []
+        for seed in range(cfg["repeats"]):
+            snap, signal = _instance(n, seed, horizon)
+            d = coord.plan(snap, signal, 0.0).diagnostics
+            runs.append((1e3 * d.wall_time_s, d.iterations))
+        row = {"n": n, "horizon_s": horizon, "n_intervals": N,
+               "cold_ms_median": float(statistics.median(r[0] for r in runs)),
+               "iterations": float(statistics.median(r[1] for r in runs))}
+        row["ms_per_iteration"] = _per_iteration(row)
+        rows.append(row)
+        log.info("growth n=%d N=%d: cold %.0f ms, %.0f it", n, N, row["cold_ms_median"],
+                 row["iterations"])
+    by_n = [r for r in ocp_rows if r["solver"] == "ipopt" and r["horizon_s"] == horizon]
+
+    def fit(sizes, cold_ms, per_iteration):
+        return {"sizes": sizes, "exponent_solve": growth_exponent(sizes, cold_ms),
+                "exponent_per_iteration": growth_exponent(sizes, per_iteration)}
+
+    return {
+        "horizon_s": horizon, "rows": rows,
+        "n": fit([r["n"] for r in by_n], [r["cold_ms_median"] for r in by_n],
+                 [_per_iteration(r) for r in by_n]),
+        "intervals": fit([r["n_intervals"] for r in rows], [r["cold_ms_median"] for r in rows],
+                         [r["ms_per_iteration"] for r in rows]),
+    }
+
+
+def print_growth(growth: dict) -> None:
+    print()
+    print(f"{'growth':<7} {'n':>3} {'H[s]':>5} {'N':>5} {'cold_ms':>9} {'it':>4} {'ms/it':>7}")
+    for r in growth["rows"]:
+        print(f"{'ipopt':<7} {r['n']:>3} {r['horizon_s']:>5.0f} {r['n_intervals']:>5} "
+              f"{r['cold_ms_median']:>9.0f} {r['iterations']:>4.0f} "
+              f"{_fmt(r['ms_per_iteration'], '.1f'):>7}")
+    for key, label in (("n", "n"), ("intervals", "N")):
+        g = growth[key]
+        print(f"cold solve ~ {label}^{_fmt(g['exponent_solve'], '.2f')}, one iteration ~ "
+              f"{label}^{_fmt(g['exponent_per_iteration'], '.2f')} (over {label} = "
+              f"{', '.join(str(x) for x in g['sizes'])}; linear is 1)")
 
 
 def run_pso(cfg: dict, ocp_rows: list[dict], log: logging.Logger) -> list[dict]:
@@ -317,25 +398,29 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     cfg = _config(args)
     if any(n < 0 for n in cfg["n"]) or any(h <= 0 for h in cfg["horizons_s"]) \
-            or cfg["repeats"] < 1 or cfg["pso_budget_s"] <= 0:
-        print("benchmark.py: n >= 0, horizons > 0, repeats >= 1, pso budget > 0 required",
-              file=sys.stderr)
+            or cfg["repeats"] < 1 or cfg["pso_budget_s"] <= 0 or cfg["growth_n"] < 0 \
+            or any(N < 2 for N in cfg["intervals"]):
+        print("benchmark.py: n >= 0, horizons > 0, repeats >= 1, pso budget > 0, growth n >= 0 "
+              "and intervals >= 2 required", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     machine = _machine()
     ocp_rows = [] if args.no_ocp else run_ocp(cfg, log)
     pso_rows = [] if args.no_ocp else run_pso(cfg, ocp_rows, log)
+    growth = None if args.no_ocp else run_growth(cfg, ocp_rows, log)
     sim = batch = None
     if not args.no_sim:
         sim, batch = run_sim(args, log)
     machine["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     result = {"schema": SCHEMA, "created_utc": datetime.now(timezone.utc).isoformat(),
               "config": cfg, "machine": machine, "ocp": ocp_rows, "pso": pso_rows,
-              "total_s": time.perf_counter() - t0}
+              "growth": growth, "total_s": time.perf_counter() - t0}
     if sim is not None:
         result["sim"], result["batch"] = sim, batch
     if ocp_rows or pso_rows:
         print_tables(ocp_rows, pso_rows)
+    if growth is not None:
+        print_growth(growth)
     if sim is not None:
         print_sim(sim, batch)
     tmp = out.with_name(out.name + ".tmp")

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -22,6 +24,14 @@ def test_benchmark_quick_writes_all_sections(tmp_path):
     assert {r["solver"] for r in data["ocp"]} >= {"ipopt"}
     assert all(r["cold_ms_median"] > 0 for r in data["ocp"] if r["cold_ms_median"] is not None)
     assert data["pso"] and all(r["objective"] > 0 for r in data["pso"])
+    # growth in the number of time steps N (and the fitted exponents in n and N)
+    growth = data["growth"]
+    assert [r["n_intervals"] for r in growth["rows"]] == [25, 50]
+    assert all(r["cold_ms_median"] > 0 and r["ms_per_iteration"] > 0 for r in growth["rows"])
+    for key in ("n", "intervals"):
+        assert np.isfinite(growth[key]["exponent_solve"])
+        assert np.isfinite(growth[key]["exponent_per_iteration"])
+    assert "one iteration ~ N^" in proc.stdout
     sim = data["sim"]
     assert sim["plain_sumo_sim_s_per_wall_s"] > 1.0          # faster than real time on any machine
     assert set(sim["ratio_to_plain"]) == {"none", "1+n", "1+n+1", "1+n+1_receding",
@@ -52,7 +62,7 @@ def test_benchmark_sim_only_runs_the_chosen_methods(tmp_path):
                           cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     data = json.loads(out.read_text())
-    assert data["ocp"] == [] and data["pso"] == []
+    assert data["ocp"] == [] and data["pso"] == [] and data["growth"] is None
     sim = data["sim"]
     assert set(sim["ratio_to_plain"]) == {"none"}
     assert set(sim["runs"]) == {"plain_sumo", "none"}

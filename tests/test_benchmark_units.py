@@ -1,0 +1,31 @@
+"""Pure helpers of scripts/benchmark.py (no solver, no SUMO)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def benchmark():
+    spec = importlib.util.spec_from_file_location("benchmark_script", ROOT / "scripts" / "benchmark.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_growth_exponent_is_the_log_log_slope(benchmark):
+    assert benchmark.growth_exponent([2, 4, 8], [1.0, 2.0, 4.0]) == pytest.approx(1.0)
+    assert benchmark.growth_exponent([10, 20], [1.0, 4.0]) == pytest.approx(2.0)
+    assert benchmark.growth_exponent([25, 50, 100], [3.0, 3.0, 3.0]) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_growth_exponent_needs_two_sizes_and_skips_missing_times(benchmark):
+    assert benchmark.growth_exponent([4], [1.0]) is None
+    assert benchmark.growth_exponent([4, 4], [1.0, 2.0]) is None
+    assert benchmark.growth_exponent([2, 4, 8], [1.0, None, 4.0]) == pytest.approx(1.0)
+    assert benchmark.growth_exponent([2, 4], [1.0, 0.0]) is None
