@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from typing import Mapping
 
@@ -82,6 +83,10 @@ class CoordinatorOptions:
     """Largest accepted violation of a hard constraint (m/s^2, m/s, m)."""
     fallback_horizon_s: float = 20.0
     """Horizon [s] of a fallback plan when t_f is unknown."""
+    max_cached_solvers: int | None = None
+    """Most platoon structures whose built solvers are kept (the least recently used is dropped
+    first and rebuilt when needed again); None keeps all. Each costs memory (a cold and a warm
+    IPOPT instance: measured 15-80 MB for n = 0-5), and the receding modes meet many structures."""
 
     def __post_init__(self) -> None:
         for name in ("time_budget_s", "min_horizon_s", "max_horizon_s", "hard_tol",
@@ -91,6 +96,10 @@ class CoordinatorOptions:
                 raise CoordinatorError(f"CoordinatorOptions.{name}: must be finite and > 0, got {v!r}")
         if self.min_horizon_s >= self.max_horizon_s:
             raise CoordinatorError("CoordinatorOptions.min_horizon_s: must be < max_horizon_s")
+        m = self.max_cached_solvers
+        if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 1):
+            raise CoordinatorError(f"CoordinatorOptions.max_cached_solvers: must be an integer >= 1 "
+                                   f"or None, got {m!r}")
 
 
 @dataclass(frozen=True)
@@ -220,7 +229,9 @@ class Coordinator:
         self.method = method
         self.options = options or CoordinatorOptions()
         self.v_star, self.d_star = terminal_velocity(self.params)
-        self._cache: dict[tuple, IpoptBackend] = {}
+        self._cache: OrderedDict[tuple, IpoptBackend] = OrderedDict()   # least recently used first
+        self.solvers_dropped = 0
+        """Solvers dropped from the cache (``max_cached_solvers``) so far."""
 
     # --- structure ----------------------------------------------------------------------------
     def model_for(self, snapshot: PlatoonSnapshot) -> PlatoonModel:
@@ -236,6 +247,7 @@ class Coordinator:
         """The cached solver of a structure (building it on first use) and the build time [s]."""
         key = self._key(model)
         if key in self._cache:
+            self._cache.move_to_end(key)
             return self._cache[key], 0.0
         t0 = time.perf_counter()
         solver_opts = self.options.solver
@@ -244,7 +256,17 @@ class Coordinator:
             solver_opts = replace(solver_opts, max_wall_time_s=budget)
         backend = make_backend(model, self.options.ocp, solver_opts)
         self._cache[key] = backend
+        limit = self.options.max_cached_solvers
+        while limit is not None and len(self._cache) > limit:
+            dropped, _ = self._cache.popitem(last=False)
+            self.solvers_dropped += 1
+            log.debug("dropped the solver of structure %s (max_cached_solvers=%d)", dropped, limit)
         return backend, time.perf_counter() - t0
+
+    @property
+    def cached_structures(self) -> tuple[tuple, ...]:
+        """Keys ``(method, n, has_trailing)`` of the cached solvers, least recently used first."""
+        return tuple(self._cache)
 
     def prepare(self, n_values, with_trailing: bool = True) -> None:
         """Build the solvers for these platoon sizes ahead of time (optional)."""

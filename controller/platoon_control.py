@@ -282,6 +282,7 @@ class PlatoonMethod(Method):
         "max_guided": 20,
         "min_guided": 0,
         "max_gap_m": GUIDANCE_RANGE_M,
+        "max_cached_solvers": None,
         "time_budget_s": 10.0,
         "n_intervals": None,
         "retry_period_s": 2.0,
@@ -323,6 +324,10 @@ class PlatoonMethod(Method):
             val = opts[key]
             if not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
                 raise ConfigError(f"method {self.name!r}: option {key!r} must be a number > 0, got {val!r}")
+        mcs = opts["max_cached_solvers"]
+        if mcs is not None and (not isinstance(mcs, int) or isinstance(mcs, bool) or mcs < 1):
+            raise ConfigError(f"method {self.name!r}: option 'max_cached_solvers' must be an integer "
+                              f">= 1 or null, got {mcs!r}")
         mi = opts["max_iter"]
         if mi is not None and (not isinstance(mi, int) or isinstance(mi, bool) or mi < 0):
             raise ConfigError(f"method {self.name!r}: option 'max_iter' must be an integer >= 0 or null, "
@@ -339,7 +344,7 @@ class PlatoonMethod(Method):
         self.coordinator = Coordinator(params, self.coordinator_method,
                                        CoordinatorOptions(ocp=ocp, solver=SolverOptions(
                                            max_wall_time_s=budget, **({} if mi is None else {"max_iter": mi})),
-                                                          time_budget_s=budget))
+                                                          time_budget_s=budget, max_cached_solvers=mcs))
         gap_time = opts["ahead_gap_time_s"]
         self.ahead_gap_time_s = (self.coordinator.d_star / self.coordinator.v_star
                                  if gap_time is None else float(gap_time))
@@ -725,6 +730,8 @@ class PlatoonMethod(Method):
             "solve_ms_max": round(max(solve_ms), 3) if solve_ms else None,
             "solve_ms_total": round(sum(solve_ms), 3),
             "build_ms_total": round(self.build_ms_total, 3),
+            "solvers_built": len(self.coordinator.cached_structures) + self.coordinator.solvers_dropped,
+            "solvers_dropped": self.coordinator.solvers_dropped,
             "iterations_median": statistics.median(iters) if iters else None,
             "leads_arrived_in_window": sum(bool(a) for a in arrived),
             "leads_arrived": len(arrived),

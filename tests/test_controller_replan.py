@@ -67,3 +67,9 @@ def test_tolerances_switch_the_event_triggered_mode_on():
     assert not create_method("1+n+1", Params(), {"replan_period_s": 2.0}).event_triggered
     assert create_method("1+n", Params(), {"replan_period_s": 2.0,
                                            "replan_tolerance_mps": 0.5}).event_triggered
+
+
+@pytest.mark.parametrize("bad", [0, 2.5, True, "many"])
+def test_bad_solver_cache_bound_is_refused_naming_the_option(bad):
+    with pytest.raises(ConfigError, match="'max_cached_solvers' must be an integer >= 1 or null"):
+        create_method("1+n+1", Params(), {"max_cached_solvers": bad})

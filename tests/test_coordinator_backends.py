@@ -99,3 +99,28 @@ def test_benchmark_script_refuses_to_overwrite(tmp_path):
                            "--out", str(out)], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "exists" in proc.stderr
     assert json.loads(out.read_text()) == {"keep": True}
+
+
+def test_solver_cache_bound_drops_the_least_recently_used_structure():
+    coord = Coordinator(PRM, "1+n+1", CoordinatorOptions(max_cached_solvers=2))
+    coord.prepare([0, 1, 2])
+    assert coord.cached_structures == (("1+n+1", 1, True), ("1+n+1", 2, True))
+    assert coord.solvers_dropped == 1
+    # a hit makes a structure the most recently used
+    _, build_s = coord.solver_for(coord.model_for(instance(1)))
+    assert build_s == 0.0
+    assert coord.cached_structures == (("1+n+1", 2, True), ("1+n+1", 1, True))
+    # the dropped structure is rebuilt, and it plans like a never-dropped one
+    plan = coord.plan(instance(0), SIGNAL, 0.0)
+    assert plan.diagnostics.build_time_s > 0.0 and not plan.fallback
+    assert coord.cached_structures == (("1+n+1", 1, True), ("1+n+1", 0, True))
+    reference = Coordinator(PRM, "1+n+1").plan(instance(0), SIGNAL, 0.0)
+    assert np.array_equal(plan.lead_speed, reference.lead_speed)
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "4"])
+def test_solver_cache_bound_must_be_a_positive_integer(bad):
+    from cloud_coordinator.coordinator import CoordinatorError
+
+    with pytest.raises(CoordinatorError, match="max_cached_solvers"):
+        CoordinatorOptions(max_cached_solvers=bad)
