@@ -285,6 +285,7 @@ class PlatoonMethod(Method):
         "max_cached_solvers": None,
         "time_budget_s": 10.0,
         "n_intervals": None,
+        "cost_scale": None,
         "retry_period_s": 2.0,
         "max_retries": 3,
         "min_plan_distance_m": 30.0,
@@ -339,7 +340,17 @@ class PlatoonMethod(Method):
             if not isinstance(opts[key], int) or opts[key] < 0:
                 raise ConfigError(f"method {self.name!r}: option {key!r} must be an integer >= 0, "
                                   f"got {opts[key]!r}")
-        ocp = OcpOptions() if opts["n_intervals"] is None else OcpOptions(n_intervals=int(opts["n_intervals"]))
+        cs = opts["cost_scale"]
+        if cs is not None and (isinstance(cs, bool) or not isinstance(cs, (int, float))
+                               or not math.isfinite(cs) or cs <= 0):
+            raise ConfigError(f"method {self.name!r}: option 'cost_scale' must be a number > 0 or null, "
+                              f"got {cs!r}")
+        ocp_kwargs: dict[str, Any] = {}
+        if opts["n_intervals"] is not None:
+            ocp_kwargs["n_intervals"] = int(opts["n_intervals"])
+        if cs is not None:
+            ocp_kwargs["cost_scale"] = float(cs)
+        ocp = OcpOptions(**ocp_kwargs)
         budget = float(opts["time_budget_s"])
         self.coordinator = Coordinator(params, self.coordinator_method,
                                        CoordinatorOptions(ocp=ocp, solver=SolverOptions(

@@ -73,3 +73,17 @@ def test_tolerances_switch_the_event_triggered_mode_on():
 def test_bad_solver_cache_bound_is_refused_naming_the_option(bad):
     with pytest.raises(ConfigError, match="'max_cached_solvers' must be an integer >= 1 or null"):
         create_method("1+n+1", Params(), {"max_cached_solvers": bad})
+
+
+@pytest.mark.parametrize("bad", [0, -1.0, float("inf"), True, "big"])
+def test_bad_cost_scale_is_refused_naming_the_option(bad):
+    with pytest.raises(ConfigError, match="'cost_scale' must be a number > 0 or null"):
+        create_method("1+n+1", Params(), {"cost_scale": bad})
+
+
+def test_cost_scale_and_intervals_reach_the_coordinator():
+    default = create_method("1+n+1", Params(), {}).coordinator.options.ocp
+    method = create_method("1+n", Params(), {"cost_scale": 10, "n_intervals": 30})
+    ocp = method.coordinator.options.ocp
+    assert (ocp.cost_scale, ocp.n_intervals) == (10.0, 30)
+    assert default.cost_scale != 10.0 and default.n_intervals != 30

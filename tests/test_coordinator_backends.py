@@ -124,3 +124,24 @@ def test_solver_cache_bound_must_be_a_positive_integer(bad):
 
     with pytest.raises(CoordinatorError, match="max_cached_solvers"):
         CoordinatorOptions(max_cached_solvers=bad)
+
+
+@pytest.mark.parametrize("x0_m, v0_mps, green_s", [(-290.0, 10.0, 25.0), (-280.0, 8.0, 20.0)])
+def test_smaller_cost_scale_converges_a_lone_cav_plan(x0_m, v0_mps, green_s):
+    """IPOPT's tolerances apply to J / cost_scale: with cost_scale = 10 a lone CAV's plan is within
+    0.1 % of a tol = 1e-9 re-solve (the L1 slack penalty, which only holds interior-point slacks of
+    about 1e-7, is left out of the comparison)."""
+    from cloud_coordinator.platoon import PlatoonSnapshot, VehicleState
+
+    snap = PlatoonSnapshot(VehicleState("cav", "CAV", x0_m, v0_mps), (), None)
+    signal = SignalWindow(green_s, green_s + 30.0, 90.0)
+
+    def cost(cost_scale, tol):
+        c = Coordinator(PRM, "1+n+1", CoordinatorOptions(
+            ocp=OcpOptions(cost_scale=cost_scale), solver=SolverOptions(tol=tol, acceptable_tol=tol)))
+        plan = c.plan(snap, signal, 0.0)
+        assert not plan.fallback, plan.diagnostics.fallback_reason
+        return sum(v for k, v in plan.diagnostics.objective_terms.items() if k != "penalty")
+
+    reference = cost(1e4, 1e-9)
+    assert cost(10.0, 1e-4) == pytest.approx(reference, rel=1e-3)
