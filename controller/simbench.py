@@ -67,11 +67,39 @@ else:
               "solve_ms_median": mm.get("solve_ms_median"),
               "solve_s_total": (mm["solve_ms_total"] / 1e3) if "solve_ms_total" in mm else None,
               "build_s_total": (mm["build_ms_total"] / 1e3) if "build_ms_total" in mm else None}}
+    if "platoons" in mm:
+        from controller.simbench import solve_time_summary
+        extra["solve_times"] = solve_time_summary(
+            [ms for row in mm["platoons"] for ms in row.get("solve_ms", [])])
 wall = time.perf_counter() - t0
 # VmHWM (this process image's peak resident set): ru_maxrss would carry the parent's peak over exec
 peak_kb = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM:"))
 print("RESULT " + json.dumps({{"wall_s": wall, "sim_s": sim_s, "peak_rss_mb": peak_kb / 1024.0, **extra}}))
 """
+
+
+#: planning deadlines [ms] of :func:`solve_time_summary`: what a coordinator that must answer
+#: within a control period would miss
+DEADLINES_MS = (100.0, 1000.0)
+
+
+def solve_time_summary(solve_ms: Sequence[float],
+                       deadlines_ms: Sequence[float] = DEADLINES_MS) -> dict[str, Any]:
+    """Per-plan solve times [ms] as a real-time coordinator sees them: count, median, 95th
+    percentile, max, and the share of plans slower than each deadline (``over_<d>ms``).
+    Empty input gives a count of 0 and None elsewhere."""
+    import numpy as np
+    values = np.asarray(list(solve_ms), float)
+    if values.size and not np.all(np.isfinite(values) & (values >= 0)):
+        raise ValueError("solve_ms: expected finite times >= 0")
+    out: dict[str, Any] = {"count": int(values.size)}
+    have = values.size > 0
+    out["median_ms"] = float(np.median(values)) if have else None
+    out["p95_ms"] = float(np.percentile(values, 95)) if have else None
+    out["max_ms"] = float(values.max()) if have else None
+    for d in deadlines_ms:
+        out[f"over_{d:g}ms"] = float(np.mean(values > d)) if have else None
+    return out
 
 
 def _child(spec: dict[str, Any], timeout_s: float = 3600.0) -> dict[str, Any]:

@@ -380,6 +380,12 @@ def print_sim(sim: dict, batch: dict) -> None:
     print("(solves_s: all solver calls; builds_s: building OCPs and solvers, once per platoon "
           "structure; the rest of wall_s is SUMO, the snapshot, BLOV and the plan checks)")
     for name, r in sim["runs"].items():
+        st = r.get("solve_times")
+        if st and st["count"]:
+            print(f"{name} per plan: median {st['median_ms']:.0f} ms, 95th percentile "
+                  f"{st['p95_ms']:.0f} ms, max {st['max_ms']:.0f} ms; slower than 100 ms "
+                  f"{100 * st['over_100ms']:.1f} %, than 1 s {100 * st['over_1000ms']:.1f} %")
+    for name, r in sim["runs"].items():
         if r.get("fallback_reasons"):
             print(f"{name} fallbacks: " + ", ".join(f"{k} {v}" for k, v in r["fallback_reasons"].items()))
     print(f"batch of {batch['n_runs']} x {batch['end_s']:.0f} s ({batch['method']}): --jobs 1 "

@@ -45,6 +45,11 @@ def test_benchmark_quick_writes_all_sections(tmp_path):
         assert r["solve_s_total"] + r["build_s_total"] < r["wall_s"]
         assert (r["plans"] > 0) == (r["solve_s_total"] > 0)
         assert sum(r["fallback_reasons"].values()) == r["fallbacks"]
+        st = r["solve_times"]               # per plan, against real-time deadlines
+        assert 0 < st["count"] <= r["plans"]
+        assert st["median_ms"] <= st["p95_ms"] <= st["max_ms"]
+        assert 0.0 <= st["over_1000ms"] <= st["over_100ms"] <= 1.0
+        assert f"{m} per plan: median" in proc.stdout
     assert sim["runs"]["none"]["solve_s_total"] is None
     assert data["batch"]["jobs1_wall_s"] > 0 and data["batch"]["jobs2_wall_s"] > 0
     assert "simulation:" in proc.stdout
