@@ -48,7 +48,10 @@ class SolverOptions:
     the iterations of "adaptive" from the roll-out guess, while "adaptive" re-solves a warm
     start in 2-4 iterations where "monotone" needs 8-50."""
     warm_mu_init: float = 1e-4
-    """Initial barrier parameter of a warm-started solve."""
+    """IPOPT mu_init of the warm-started solves. IPOPT reads mu_init only with mu_strategy
+    "monotone"; with the default "adaptive" its oracle picks the first barrier parameter and this
+    has no effect (measured: the same iterations on 755 recorded warm re-solves with 1e-3, 1e-4
+    and 1e-6)."""
     extra: dict[str, Any] = field(default_factory=dict)
     """More IPOPT options, passed through unchanged."""
 
