@@ -107,9 +107,9 @@ class OcpOptions:
     scaled problem, so this also sets how far a plan is converged. Measured on the 188 problems
     of a 900 s ``1+n+1`` recording (124 of them lone CAVs, J of 20-50): with 1e4 the lone CAVs'
     planned fuel is 4.6 % above that of the converged plans; with 10 every plan is within 0.1 % of
-    a tol = 1e-8 re-solve's objective,
-    for 45 % more solve time. 1e4 is kept as the default because the converged plans are not
-    better traffic: see the method option ``cost_scale`` in the README."""
+    a tol = 1e-8 re-solve's objective, for 45 % more solve time. 1e4 is kept as the default
+    because the converged plans are not better traffic: see the method option ``cost_scale`` in
+    the README."""
     accel_reg: float = 0.5
     """Weight [objective units / ((m/s^2)^2 s)] of a small ``integral u^2 dt`` regularisation of
     the CAV controls. Not in the paper: without it the fuel model is flat in u while braking
