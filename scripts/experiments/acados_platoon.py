@@ -43,7 +43,8 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 
-def build_solver(n: int, horizon_s: float, n_intervals: int, cost_scale: float, work: Path):
+def build_solver(n: int, horizon_s: float, n_intervals: int, cost_scale: float, work: Path,
+                 weights: str = "uniform"):
     import casadi as ca
     try:
         from acados_template import AcadosModel, AcadosOcp, AcadosOcpSolver
@@ -70,14 +71,22 @@ def build_solver(n: int, horizon_s: float, n_intervals: int, cost_scale: float, 
                                   + prm.w_speed * ca.sumsqr(speed - v_star)
                                   + prm.w_gap * (pos[0] - pos[m - 1]) ** 2) / cost_scale
     accel = mdl.accel_function(X, ca.DM.zeros(nu))
-    rows, lower, upper = [], [], []
+    from cloud_coordinator.ocp import OcpOptions
+    rho = OcpOptions()
+    rows, lower, upper, w_lower, w_upper = [], [], [], [], []
     for i in mdl.guided_indices:
         rows += [X[i - 1] - X[i] - prm.vehicle_length_m, accel[i], X[m + i]]
         lower += [prm.d_safe_m, prm.a_min_mps2, prm.v_min_mps]
         upper += [1e4, prm.a_max_mps2, prm.v_max_mps]
+        w_lower += [rho.rho_guided_gap, rho.rho_guided_accel, rho.rho_guided_speed]
+        w_upper += [rho.rho_guided_gap, rho.rho_guided_accel, rho.rho_guided_speed]
     rows.append(X[m - 2] - X[m - 1])
     lower.append(prm.d_safe_m + prm.vehicle_length_m)
     upper.append(prm.h_c_m)
+    w_lower.append(rho.rho_trailing_gap_min)
+    w_upper.append(rho.rho_trailing_gap_max)
+    if weights == "uniform":
+        w_lower, w_upper = [1e7] * len(rows), [1e7] * len(rows)
     model.con_h_expr = model.con_h_expr_e = ca.vertcat(*rows)
     nh = len(rows)
 
@@ -91,9 +100,9 @@ def build_solver(n: int, horizon_s: float, n_intervals: int, cost_scale: float, 
     c.uh = c.uh_e = np.array(upper)
     c.idxsh = c.idxsh_e = np.arange(nh)
     for suffix in ("", "_e"):
-        for side in ("l", "u"):
-            setattr(ocp.cost, f"z{side}{suffix}", np.full(nh, 1e7 / cost_scale))
-            setattr(ocp.cost, f"Z{side}{suffix}", np.full(nh, 2e3 / cost_scale))
+        for side, w in (("l", w_lower), ("u", w_upper)):
+            setattr(ocp.cost, f"z{side}{suffix}", np.array(w) / cost_scale)
+            setattr(ocp.cost, f"Z{side}{suffix}", np.full(nh, 2 * rho.rho_quadratic / cost_scale))
     c.lbu, c.ubu, c.idxbu = np.full(nu, prm.a_min_mps2), np.full(nu, prm.a_max_mps2), np.arange(nu)
     c.idxbx = np.array([m, 2 * m - 1])
     c.lbx, c.ubx = np.full(2, prm.v_min_mps), np.full(2, prm.v_max_mps)
@@ -127,22 +136,42 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cost-scale", type=float, default=1e4,
                     help="objective divisor (1 makes HPIPM return NaN at the first QP)")
     ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--weights", choices=["uniform", "ours"], default="uniform",
+                    help="L1 weights: 1e7 on every soft row, or OcpOptions' per family")
+    ap.add_argument("--guess", choices=["constant", "rollout"], default="constant",
+                    help="initial guess: constant speeds and zero controls, or our OCP's roll-out")
     args = ap.parse_args(argv)
     from cloud_coordinator.benchmark import paper_instance
 
     with tempfile.TemporaryDirectory(prefix="acados-platoon-") as tmp:
         for n in args.n:
             solver, m, build_s = build_solver(n, args.horizon, args.intervals, args.cost_scale,
-                                              Path(tmp))
+                                              Path(tmp), args.weights)
+            guesser = None
+            if args.guess == "rollout":
+                from cloud_coordinator.dynamics import PlatoonModel
+                from cloud_coordinator.models import terminal_velocity
+                from cloud_coordinator.ocp import OcpOptions, PlatoonOCP
+                from cloud_coordinator.params import Params
+                prm = Params()
+                guesser = PlatoonOCP(PlatoonModel(n, True, prm), OcpOptions(n_intervals=args.intervals))
+                v_star = terminal_velocity(prm)[0]
             rows = []
             for seed in range(args.seeds):
                 snap = paper_instance(n, seed, lead_x_m=-11.6 * args.horizon)
                 veh = (snap.lead, *snap.guided, snap.trailing)
                 x0 = np.array([v.position_m for v in veh] + [v.speed_mps for v in veh])
                 solver.reset()
-                for k in range(args.intervals + 1):      # constant speeds as the guess
-                    t = k * args.horizon / args.intervals
-                    solver.set(k, "x", x0 + np.concatenate([x0[m:] * t, np.zeros(m)]))
+                if guesser is None:
+                    for k in range(args.intervals + 1):      # constant speeds as the guess
+                        t = k * args.horizon / args.intervals
+                        solver.set(k, "x", x0 + np.concatenate([x0[m:] * t, np.zeros(m)]))
+                else:
+                    guess = guesser.initial_guess(x0, args.horizon, v_star)
+                    for k in range(args.intervals + 1):
+                        solver.set(k, "x", guess.states[k])
+                        if k < args.intervals:
+                            solver.set(k, "u", guess.controls[k])
                 solver.set(0, "lbx", x0)
                 solver.set(0, "ubx", x0)
                 t0 = time.perf_counter()
