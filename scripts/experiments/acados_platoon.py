@@ -24,7 +24,10 @@ source-tree layout it expects::
         scripts/experiments/acados_platoon.py --n 1 4 10
 
 It needs gcc and make. It prints one JSON line per n: the build time, then per seed the acados
-status (0 = converged), the SQP iterations, the wall time of ``solve()`` [ms] and the cost.
+status (0 = converged), the SQP iterations, the wall time of ``solve()`` [ms] and the cost; with
+``--rti``, also a re-plan 2 s later (one real-time iteration against a full SQP, with the
+residuals of each end point: after one RTI step the dynamics gaps are not closed, so its cost is
+not comparable on its own).
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ sys.path.insert(0, str(ROOT))
 
 
 def build_solver(n: int, horizon_s: float, n_intervals: int, cost_scale: float, work: Path,
-                 weights: str = "uniform"):
+                 weights: str = "uniform", nlp_solver: str = "SQP"):
     import casadi as ca
     try:
         from acados_template import AcadosModel, AcadosOcp, AcadosOcpSolver
@@ -61,7 +64,7 @@ def build_solver(n: int, horizon_s: float, n_intervals: int, cost_scale: float, 
     m, nx, nu = mdl.n_vehicles, mdl.n_states, mdl.n_controls
     X, U = ca.SX.sym("X", nx), ca.SX.sym("U", nu)
     model = AcadosModel()
-    model.name = f"platoon_{n}"
+    model.name = f"platoon_{n}_{nlp_solver.lower()}"
     model.x, model.u = X, U
     model.f_expl_expr = mdl.ode(X, U)
     fuel = mdl.fuel_function(2.0, 0.1)(X, U)
@@ -116,16 +119,48 @@ def build_solver(n: int, horizon_s: float, n_intervals: int, cost_scale: float, 
     so.regularize_method = "MIRROR"
     so.integrator_type = "ERK"
     so.sim_method_num_stages, so.sim_method_num_steps = 4, 2
-    so.nlp_solver_type = "SQP"
+    so.nlp_solver_type = nlp_solver
     so.nlp_solver_max_iter = 200
     so.qp_solver_iter_max = 100
     so.tol = 1e-4
     so.globalization = "MERIT_BACKTRACKING"
     so.print_level = 0
-    ocp.code_export_directory = str(work / f"c_generated_code_{n}")
+    ocp.code_export_directory = str(work / f"c_generated_code_{model.name}")
     t0 = time.perf_counter()
-    solver = AcadosOcpSolver(ocp, json_file=str(work / f"platoon_{n}.json"), verbose=False)
+    solver = AcadosOcpSolver(ocp, json_file=str(work / f"{model.name}.json"), verbose=False)
     return solver, m, time.perf_counter() - t0
+
+
+def replan(sqp, rti, args, m: int, shift: int) -> dict:
+    """Re-plan ``shift`` nodes later from the predicted state with the guided vehicles 0.5 m
+    ahead and 0.3 m/s faster than predicted: one SQP_RTI call, then a full SQP, both from the
+    shifted solution (the tail held at the last node)."""
+    N = args.intervals
+    xs = np.array([sqp.get(k, "x") for k in range(N + 1)])
+    us = np.array([sqp.get(k, "u") for k in range(N)])
+    idx = np.minimum(np.arange(N + 1) + shift, N)
+    xg, ug = xs[idx], us[np.minimum(np.arange(N) + shift, N - 1)]
+    x0 = xg[0].copy()
+    x0[1:m - 1] += 0.5
+    x0[m + 1:2 * m - 1] += 0.3
+    out = {}
+    for name, solver in (("rti", rti), ("sqp", sqp)):
+        solver.reset()
+        for k in range(N + 1):
+            solver.set(k, "x", xg[k])
+            if k < N:
+                solver.set(k, "u", ug[k])
+        solver.set(0, "lbx", x0)
+        solver.set(0, "ubx", x0)
+        t0 = time.perf_counter()
+        status = solver.solve()
+        ms = 1e3 * (time.perf_counter() - t0)
+        out[name] = {"status": int(status), "ms": round(ms, 2),
+                     "iterations": int(np.asarray(solver.get_stats("sqp_iter")).reshape(-1)[0]),
+                     "cost": float(solver.get_cost()) * args.cost_scale,
+                     "residuals_stat_eq_ineq_comp": [float(f"{r:.3g}") for r in
+                                                     np.asarray(solver.get_residuals(recompute=True)).reshape(-1)]}
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -138,6 +173,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--weights", choices=["uniform", "ours"], default="uniform",
                     help="L1 weights: 1e7 on every soft row, or OcpOptions' per family")
+    ap.add_argument("--rti", action="store_true",
+                    help="after each converged cold solve, re-plan 2 s later from a perturbed "
+                         "predicted state: one real-time iteration (SQP_RTI) against a full SQP, "
+                         "both from the shifted solution")
     ap.add_argument("--guess", choices=["constant", "rollout"], default="constant",
                     help="initial guess: constant speeds and zero controls, or our OCP's roll-out")
     args = ap.parse_args(argv)
@@ -147,6 +186,10 @@ def main(argv: list[str] | None = None) -> int:
         for n in args.n:
             solver, m, build_s = build_solver(n, args.horizon, args.intervals, args.cost_scale,
                                               Path(tmp), args.weights)
+            rti = None
+            if args.rti:
+                rti = build_solver(n, args.horizon, args.intervals, args.cost_scale, Path(tmp),
+                                   args.weights, "SQP_RTI")[0]
             guesser = None
             if args.guess == "rollout":
                 from cloud_coordinator.dynamics import PlatoonModel
@@ -178,9 +221,13 @@ def main(argv: list[str] | None = None) -> int:
                 status = solver.solve()
                 wall_ms = 1e3 * (time.perf_counter() - t0)
                 iters = int(np.asarray(solver.get_stats("sqp_iter")).reshape(-1)[0])
-                rows.append({"status": int(status), "sqp_iterations": iters,
-                             "ms": round(wall_ms, 1), "ms_per_iteration": round(wall_ms / max(iters, 1), 2),
-                             "cost": float(solver.get_cost()) * args.cost_scale})
+                row = {"status": int(status), "sqp_iterations": iters,
+                       "ms": round(wall_ms, 1), "ms_per_iteration": round(wall_ms / max(iters, 1), 2),
+                       "cost": float(solver.get_cost()) * args.cost_scale}
+                if rti is not None and status == 0:
+                    row["replan"] = replan(solver, rti, args, m, shift=round(2.0 * args.intervals
+                                                                              / args.horizon))
+                rows.append(row)
             print(json.dumps({"n": n, "build_s": round(build_s, 1), "solves": rows}), flush=True)
     return 0
 
