@@ -47,7 +47,8 @@ sys.path.insert(0, str(ROOT))
 
 
 def build_solver(n: int, horizon_s: float, n_intervals: int, cost_scale: float, work: Path,
-                 weights: str = "uniform", nlp_solver: str = "SQP"):
+                 weights: str = "uniform", nlp_solver: str = "SQP", rows_kept: str = "all",
+                 globalization: str = "MERIT_BACKTRACKING"):
     import casadi as ca
     try:
         from acados_template import AcadosModel, AcadosOcp, AcadosOcpSolver
@@ -78,11 +79,17 @@ def build_solver(n: int, horizon_s: float, n_intervals: int, cost_scale: float, 
     rho = OcpOptions()
     rows, lower, upper, w_lower, w_upper = [], [], [], [], []
     for i in mdl.guided_indices:
-        rows += [X[i - 1] - X[i] - prm.vehicle_length_m, accel[i], X[m + i]]
-        lower += [prm.d_safe_m, prm.a_min_mps2, prm.v_min_mps]
-        upper += [1e4, prm.a_max_mps2, prm.v_max_mps]
-        w_lower += [rho.rho_guided_gap, rho.rho_guided_accel, rho.rho_guided_speed]
-        w_upper += [rho.rho_guided_gap, rho.rho_guided_accel, rho.rho_guided_speed]
+        family = [(X[i - 1] - X[i] - prm.vehicle_length_m, prm.d_safe_m, 1e4, rho.rho_guided_gap),
+                  (accel[i], prm.a_min_mps2, prm.a_max_mps2, rho.rho_guided_accel),
+                  (X[m + i], prm.v_min_mps, prm.v_max_mps, rho.rho_guided_speed)]
+        if rows_kept == "no_guided_accel":
+            del family[1]
+        for expr, lo, hi, w in family:
+            rows.append(expr)
+            lower.append(lo)
+            upper.append(hi)
+            w_lower.append(w)
+            w_upper.append(w)
     rows.append(X[m - 2] - X[m - 1])
     lower.append(prm.d_safe_m + prm.vehicle_length_m)
     upper.append(prm.h_c_m)
@@ -123,7 +130,7 @@ def build_solver(n: int, horizon_s: float, n_intervals: int, cost_scale: float, 
     so.nlp_solver_max_iter = 200
     so.qp_solver_iter_max = 100
     so.tol = 1e-4
-    so.globalization = "MERIT_BACKTRACKING"
+    so.globalization = globalization
     so.print_level = 0
     ocp.code_export_directory = str(work / f"c_generated_code_{model.name}")
     t0 = time.perf_counter()
@@ -173,6 +180,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--weights", choices=["uniform", "ours"], default="uniform",
                     help="L1 weights: 1e7 on every soft row, or OcpOptions' per family")
+    ap.add_argument("--rows", choices=["all", "no_guided_accel"], default="all",
+                    help="soft rows: all, or without the guided vehicles' acceleration bounds "
+                         "(eq. 16 for HDVs, which BLOV violates whatever the CAVs do)")
+    ap.add_argument("--globalization", choices=["MERIT_BACKTRACKING", "FIXED_STEP"],
+                    default="MERIT_BACKTRACKING")
     ap.add_argument("--rti", action="store_true",
                     help="after each converged cold solve, re-plan 2 s later from a perturbed "
                          "predicted state: one real-time iteration (SQP_RTI) against a full SQP, "
@@ -185,11 +197,12 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="acados-platoon-") as tmp:
         for n in args.n:
             solver, m, build_s = build_solver(n, args.horizon, args.intervals, args.cost_scale,
-                                              Path(tmp), args.weights)
+                                              Path(tmp), args.weights, rows_kept=args.rows,
+                                              globalization=args.globalization)
             rti = None
             if args.rti:
                 rti = build_solver(n, args.horizon, args.intervals, args.cost_scale, Path(tmp),
-                                   args.weights, "SQP_RTI")[0]
+                                   args.weights, "SQP_RTI", args.rows, args.globalization)[0]
             guesser = None
             if args.guess == "rollout":
                 from cloud_coordinator.dynamics import PlatoonModel
