@@ -307,15 +307,14 @@ class PlatoonMethod(Method):
         rp = opts["replan_period_s"]
         if rp is not None and (not isinstance(rp, (int, float)) or not math.isfinite(rp) or rp <= 0):
             raise ConfigError(f"method {self.name!r}: option 'replan_period_s' must be > 0 or null, got {rp!r}")
-        for key in ("replan_tolerance_m", "replan_tolerance_mps"):
-            tol = opts[key]
-            if tol is None:
-                continue
-            if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not math.isfinite(tol) \
-                    or tol <= 0:
+        for key in ("replan_tolerance_m", "replan_tolerance_mps", "cost_scale"):
+            val = opts[key]
+            if val is not None and (isinstance(val, bool) or not isinstance(val, (int, float))
+                                    or not math.isfinite(val) or val <= 0):
                 raise ConfigError(f"method {self.name!r}: option {key!r} must be a number > 0 or null, "
-                                  f"got {tol!r}")
-            if rp is None:
+                                  f"got {val!r}")
+        for key in ("replan_tolerance_m", "replan_tolerance_mps"):
+            if opts[key] is not None and rp is None:
                 raise ConfigError(f"method {self.name!r}: option {key!r} needs 'replan_period_s' (the "
                                   "period of the deviation check)")
         self.event_triggered = (opts["replan_tolerance_m"] is not None
@@ -325,14 +324,12 @@ class PlatoonMethod(Method):
             val = opts[key]
             if not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
                 raise ConfigError(f"method {self.name!r}: option {key!r} must be a number > 0, got {val!r}")
-        mcs = opts["max_cached_solvers"]
-        if mcs is not None and (not isinstance(mcs, int) or isinstance(mcs, bool) or mcs < 1):
-            raise ConfigError(f"method {self.name!r}: option 'max_cached_solvers' must be an integer "
-                              f">= 1 or null, got {mcs!r}")
-        mi = opts["max_iter"]
-        if mi is not None and (not isinstance(mi, int) or isinstance(mi, bool) or mi < 0):
-            raise ConfigError(f"method {self.name!r}: option 'max_iter' must be an integer >= 0 or null, "
-                              f"got {mi!r}")
+        for key, least in (("max_cached_solvers", 1), ("max_iter", 0)):
+            val = opts[key]
+            if val is not None and (not isinstance(val, int) or isinstance(val, bool) or val < least):
+                raise ConfigError(f"method {self.name!r}: option {key!r} must be an integer >= {least} "
+                                  f"or null, got {val!r}")
+        mcs, mi = opts["max_cached_solvers"], opts["max_iter"]
         if not isinstance(opts["record_problems"], bool):
             raise ConfigError(f"method {self.name!r}: option 'record_problems' must be true or false, "
                               f"got {opts['record_problems']!r}")
@@ -340,16 +337,11 @@ class PlatoonMethod(Method):
             if not isinstance(opts[key], int) or opts[key] < 0:
                 raise ConfigError(f"method {self.name!r}: option {key!r} must be an integer >= 0, "
                                   f"got {opts[key]!r}")
-        cs = opts["cost_scale"]
-        if cs is not None and (isinstance(cs, bool) or not isinstance(cs, (int, float))
-                               or not math.isfinite(cs) or cs <= 0):
-            raise ConfigError(f"method {self.name!r}: option 'cost_scale' must be a number > 0 or null, "
-                              f"got {cs!r}")
         ocp_kwargs: dict[str, Any] = {}
         if opts["n_intervals"] is not None:
             ocp_kwargs["n_intervals"] = int(opts["n_intervals"])
-        if cs is not None:
-            ocp_kwargs["cost_scale"] = float(cs)
+        if opts["cost_scale"] is not None:
+            ocp_kwargs["cost_scale"] = float(opts["cost_scale"])
         ocp = OcpOptions(**ocp_kwargs)
         budget = float(opts["time_budget_s"])
         self.coordinator = Coordinator(params, self.coordinator_method,
