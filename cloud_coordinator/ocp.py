@@ -9,7 +9,8 @@ first: its exact Hessian is about 10x more expensive to evaluate for the same ac
 An RK4 roll-out of the same model (:meth:`PlatoonModel.integrator`) gives the initial guess.
 
 Decision variables are laid out stage-wise (``X_0, U_0, Z_0, X_1, S_1, U_1, Z_1, ..., X_N, S_N``,
-Z = inner collocation states) and the
+Z = inner collocation states; by default only the guided vehicles', since the CAVs' inner states
+are closed-form, ``OcpOptions.exact_cav_states``) and the
 constraints likewise (collocation equations of interval k, then the path constraints of node
 k+1). fatrop cannot use this layout (the Radau end point X_{k+1} appears inside the
 collocation equations instead of in a gap-closing constraint); :mod:`.shooting` has stage-wise
@@ -85,6 +86,15 @@ class OcpOptions:
     collocation_degree: int = 3
     """Radau IIA collocation points per interval (order 2d-1, L-stable: fits stiff BLOV)."""
     rollout_substeps: int = 8
+    exact_cav_states: bool = True
+    """Collocation only: the controlled CAVs are double integrators with a piecewise-constant
+    acceleration, so their states inside an interval are known in closed form
+    (``x + v t + u t^2 / 2``, ``v + u t``), and Radau collocation of degree >= 2 reproduces
+    them exactly. With True those inner states are expressions instead of NLP variables, and
+    each CAV's interval end is one linear gap row instead of its collocation rows. The NLP
+    (feasible set and objective, in the remaining variables) is the same problem; it has fewer
+    variables and rows. False keeps every inner state a variable (the formulation before
+    2026-12-15). Degree 1 (implicit Euler) is not exact for them, so it is never eliminated."""
     transcription: str = "collocation"
     """"collocation" (Radau, :class:`PlatoonOCP`) or "multiple_shooting" (RK4 interval maps,
     stage-wise for fatrop, :class:`shooting.ShootingOCP`)."""
@@ -141,6 +151,9 @@ class OcpOptions:
         if self.transcription not in TRANSCRIPTIONS:
             raise ValueError(f"OcpOptions.transcription: expected one of {TRANSCRIPTIONS}, got "
                              f"{self.transcription!r}")
+        if not isinstance(self.exact_cav_states, bool):
+            raise ValueError(f"OcpOptions.exact_cav_states: expected true or false, got "
+                             f"{self.exact_cav_states!r}")
         for name in ("collocation_degree", "rollout_substeps", "shooting_substeps"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
@@ -326,6 +339,32 @@ class PlatoonOCP:
         fam["lead_ahead_gap"] = 1
         return {k: v for k, v in fam.items() if v > 0}
 
+    @property
+    def eliminates_cav_states(self) -> bool:
+        """The CAVs' inner collocation states are closed-form expressions, not variables
+        (``OcpOptions.exact_cav_states`` with degree >= 2)."""
+        return self.options.exact_cav_states and self.options.collocation_degree >= 2
+
+    @cached_property
+    def _guided_state_indices(self) -> list[int]:
+        """State indices that stay collocation variables inside an interval: all of them, or
+        the guided vehicles' positions and speeds when the CAV states are eliminated."""
+        mdl = self.model
+        if not self.eliminates_cav_states:
+            return list(range(mdl.n_states))
+        m = mdl.n_vehicles
+        return [*mdl.guided_indices, *(m + i for i in mdl.guided_indices)]
+
+    def _cav_state_at(self, Xk, Uk, t):
+        """Closed-form CAV components ``{state index: expression}`` at time ``t`` into an
+        interval that starts at ``Xk`` under the constant controls ``Uk``."""
+        m = self.model.n_vehicles
+        out = {}
+        for c, i in enumerate(self.model.controlled_indices):
+            out[i] = Xk[i] + Xk[m + i] * t + 0.5 * Uk[c] * t ** 2
+            out[m + i] = Xk[m + i] + Uk[c] * t
+        return out
+
     def _build(self) -> None:
         mdl, opt = self.model, self.options
         N, nx, nu = opt.n_intervals, mdl.n_states, mdl.n_controls
@@ -338,6 +377,8 @@ class PlatoonOCP:
         lay = OcpLayout(s={k: [] for k in fams})
         nlp = NlpAssembly()
         penalty = fuel = reg = 0
+        eliminate = self.eliminates_cav_states
+        kept = self._guided_state_indices
         Xk, blk = nlp.var("X_0", nx)
         lay.x.append(blk)
         Uprev = None
@@ -348,9 +389,16 @@ class PlatoonOCP:
             Z = []
             zblocks = []
             for j in range(1, d):
-                Zj, blk = nlp.var(f"Z_{k}_{j}", nx)
+                if not kept:
+                    Zj = None
+                else:
+                    Zj, blk = nlp.var(f"Z_{k}_{j}", len(kept))
+                    zblocks.append(blk)
+                if eliminate:
+                    comps = self._cav_state_at(Xk, Uk, tau[j] * dt)
+                    comps.update({idx: Zj[q] for q, idx in enumerate(kept)})
+                    Zj = ca.vertcat(*[comps[i] for i in range(nx)])
                 Z.append(Zj)
-                zblocks.append(blk)
             Xn, blk = nlp.var(f"X_{k + 1}", nx)
             Z.append(Xn)
             lay.z.append(zblocks)
@@ -358,8 +406,14 @@ class PlatoonOCP:
             pts = [Xk] + Z
             for j in range(1, d + 1):
                 xp = sum(C[r, j] * pts[r] for r in range(d + 1))
-                nlp.rows([(xp - dt * ode(pts[j], Uk), 0.0, 0.0)])
+                residual = xp - dt * ode(pts[j], Uk)
+                if kept:
+                    nlp.rows([(residual[kept] if eliminate else residual, 0.0, 0.0)])
                 fuel = fuel + dt * B[j] * fuel_rate(pts[j], Uk)
+            if eliminate:
+                # each CAV's interval end: one linear gap row per state (exact integration)
+                end = self._cav_state_at(Xk, Uk, dt)
+                nlp.rows([(ca.vertcat(*[Xn[i] - end[i] for i in sorted(end)]), 0.0, 0.0)])
             Xk = Xn
             # path constraints at node k+1 (soft families)
             S, pen = nlp.slacks(fams, k + 1, lay, opt)
@@ -472,6 +526,7 @@ class PlatoonOCP:
         for fam, blks in lay.s.items():
             for k, blk in enumerate(blks):
                 w[blk.start:blk.start + blk.size] = traj.slacks[fam][k]
+        kept = self._guided_state_indices
         for k, zblks in enumerate(lay.z):
             for j, blk in enumerate(zblks):
                 if traj.inner is not None:
@@ -479,7 +534,7 @@ class PlatoonOCP:
                 else:
                     t = self.tau[j + 1]
                     val = (1 - t) * traj.states[k] + t * traj.states[k + 1]
-                w[blk.start:blk.start + blk.size] = val
+                w[blk.start:blk.start + blk.size] = np.asarray(val)[kept]
         return w
 
     def unpack(self, w: np.ndarray) -> OcpTrajectory:
@@ -489,9 +544,31 @@ class PlatoonOCP:
         controls = np.array([blk.take(w) for blk in lay.u])
         slacks = {fam: np.array([blk.take(w) for blk in blks]) for fam, blks in lay.s.items()}
         d = self.options.collocation_degree
-        inner = np.array([[blk.take(w) for blk in zb] for zb in lay.z]).reshape(
-            len(lay.z), d - 1, self.model.n_states)
+        inner = np.zeros((len(lay.z), d - 1, self.model.n_states))
+        kept = self._guided_state_indices
+        if kept:
+            inner[:, :, kept] = np.array([[blk.take(w) for blk in zb] for zb in lay.z]).reshape(
+                len(lay.z), d - 1, len(kept))
+        if self.eliminates_cav_states and d > 1:
+            self._fill_cav_inner(states, inner)
         return OcpTrajectory(states, controls, slacks, inner)
+
+    def _fill_cav_inner(self, states: np.ndarray, inner: np.ndarray) -> None:
+        """The CAVs' inner states from the nodes alone (no dt needed): under a constant
+        acceleration the speed is linear in time, and the position follows from the interval's
+        mean speed ``(x_{k+1} - x_k) / dt = v_k + dv / 2``."""
+        m = self.model.n_vehicles
+        tau = np.asarray(self.tau[1:-1])[None, :]                    # (1, d-1)
+        for i in self.model.controlled_indices:
+            x0, x1 = states[:-1, i:i + 1], states[1:, i:i + 1]        # (N, 1)
+            v0, v1 = states[:-1, m + i:m + i + 1], states[1:, m + i:m + i + 1]
+            dv = v1 - v0
+            mean = v0 + 0.5 * dv
+            driven = v0 * tau + 0.5 * dv * tau ** 2                   # (N, d-1), in units of dt
+            with np.errstate(invalid="ignore", divide="ignore"):
+                share = np.where(np.abs(mean) > 1e-12, driven / mean, tau)
+            inner[:, :, i] = x0 + (x1 - x0) * share
+            inner[:, :, m + i] = v0 + dv * tau
 
     # --- initial guess and evaluation -------------------------------------------------------
     def rollout(self, x_init: np.ndarray, controls: np.ndarray, horizon_s: float) -> np.ndarray:

@@ -29,6 +29,9 @@ from .ocp import (NlpAssembly, OcpLayout, OcpOptions, OcpTrajectory, PlatoonOCP,
 class ShootingOCP(PlatoonOCP):
     """The platoon OCP by multiple shooting; see the module docstring."""
 
+    eliminates_cav_states = False
+    """Every state is a variable at the nodes here (no inner states to eliminate)."""
+
     def __init__(self, model: PlatoonModel, options: OcpOptions | None = None) -> None:
         super().__init__(model, options)
 
@@ -164,6 +167,9 @@ class StagewiseCollocationOCP(PlatoonOCP):
     node k); gap-closing ``z_{k+1} - [Z_kd, U_k] = 0``; path rows: the collocation equations of
     interval k, then the soft rows of node k. Stage N: ``z_N`` and ``S_N``, the soft rows of N.
     """
+
+    eliminates_cav_states = False
+    """fatrop's stage-wise layout keeps every inner state a variable."""
 
     def _build(self) -> None:
         mdl, opt = self.model, self.options

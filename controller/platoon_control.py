@@ -294,6 +294,7 @@ class PlatoonMethod(Method):
         "members_lead_again": False,
         "max_iter": None,
         "record_problems": False,
+        "exact_cav_states": True,
     }
 
     @classmethod
@@ -330,14 +331,15 @@ class PlatoonMethod(Method):
                 raise ConfigError(f"method {self.name!r}: option {key!r} must be an integer >= {least} "
                                   f"or null, got {val!r}")
         mcs, mi = opts["max_cached_solvers"], opts["max_iter"]
-        if not isinstance(opts["record_problems"], bool):
-            raise ConfigError(f"method {self.name!r}: option 'record_problems' must be true or false, "
-                              f"got {opts['record_problems']!r}")
+        for key in ("record_problems", "members_lead_again", "exact_cav_states"):
+            if not isinstance(opts[key], bool):
+                raise ConfigError(f"method {self.name!r}: option {key!r} must be true or false, "
+                                  f"got {opts[key]!r}")
         for key in ("max_guided", "min_guided", "max_retries"):
             if not isinstance(opts[key], int) or opts[key] < 0:
                 raise ConfigError(f"method {self.name!r}: option {key!r} must be an integer >= 0, "
                                   f"got {opts[key]!r}")
-        ocp_kwargs: dict[str, Any] = {}
+        ocp_kwargs: dict[str, Any] = {"exact_cav_states": opts["exact_cav_states"]}
         if opts["n_intervals"] is not None:
             ocp_kwargs["n_intervals"] = int(opts["n_intervals"])
         if opts["cost_scale"] is not None:

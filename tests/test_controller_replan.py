@@ -87,3 +87,16 @@ def test_cost_scale_and_intervals_reach_the_coordinator():
     ocp = method.coordinator.options.ocp
     assert (ocp.cost_scale, ocp.n_intervals) == (10.0, 30)
     assert default.cost_scale != 10.0 and default.n_intervals != 30
+
+
+@pytest.mark.parametrize("key", ["exact_cav_states", "record_problems", "members_lead_again"])
+@pytest.mark.parametrize("bad", ["yes", 1, None])
+def test_bool_options_are_refused_naming_the_option(key, bad):
+    with pytest.raises(ConfigError, match=f"'{key}' must be true or false"):
+        create_method("1+n+1", Params(), {key: bad})
+
+
+def test_exact_cav_states_reaches_the_coordinator():
+    assert create_method("1+n+1", Params(), {}).coordinator.options.ocp.exact_cav_states is True
+    method = create_method("1+n", Params(), {"exact_cav_states": False})
+    assert method.coordinator.options.ocp.exact_cav_states is False
