@@ -7,6 +7,9 @@ compare across machines.
 
 - *plain SUMO*: the same SUMO command line (outputs, collision checks, step length) stepped through
   libsumo with no listener, no BLOV and no method;
+- *snapshot only*: plain SUMO plus the controller's :class:`~controller.snapshot.SnapshotReader`
+  read every step (its subscriptions, no BLOV, no recorder, no method): what reading the state
+  costs before any control, the floor under every controlled run;
 - *none / 1+n / 1+n+1 / 1+n+1_receding / 1+n+1_triggered* (event-triggered receding horizon): :func:`controller.runner.run_one` on the same demand
   (snapshot, BLOV for HDVs, method, metrics and run folder included).
 """
@@ -48,6 +51,18 @@ if spec["kind"] == "plain":
     end = spec["end_s"]
     while libsumo.simulation.getTime() < end - 1e-6 and libsumo.simulation.getMinExpectedNumber() > 0:
         libsumo.simulationStep()
+    sim_s = libsumo.simulation.getTime()
+    libsumo.close()
+    extra = {{}}
+elif spec["kind"] == "snapshot":
+    import libsumo
+    from controller.snapshot import SnapshotReader, ZoneLayout
+    libsumo.start(spec["cmd"])
+    reader = SnapshotReader(libsumo, ZoneLayout.from_json(spec["zones"]))
+    end = spec["end_s"]
+    while libsumo.simulation.getTime() < end - 1e-6 and libsumo.simulation.getMinExpectedNumber() > 0:
+        libsumo.simulationStep()
+        reader.read()
     sim_s = libsumo.simulation.getTime()
     libsumo.close()
     extra = {{}}
@@ -125,13 +140,19 @@ def make_demand(work: Path, end_s: float, veh_per_hour: float = 500.0, seed: int
 
 def plain_sumo_command(demand: Path, out: Path, end_s: float, step_s: float, seed: int) -> list[str]:
     """The command line run_one would give SUMO, for the plain-SUMO reference."""
+    return _reference_run(demand, out, end_s, step_s, seed)[0]
+
+
+def _reference_run(demand: Path, out: Path, end_s: float, step_s: float,
+                   seed: int) -> tuple[list[str], str]:
+    """(SUMO command line of run_one, the prepared zones file) for the reference runs."""
     from controller.config import RunConfig
     from controller.runner import prepare_scenario, sumo_command
     cfg = RunConfig(scenario="intersection", demand=str(demand), method="none", end_s=end_s,
                     step_length_s=step_s, seed=seed)
     out.mkdir(parents=True, exist_ok=True)
     prep = prepare_scenario(cfg, out)
-    return sumo_command(cfg, prep, out)
+    return sumo_command(cfg, prep, out), str(prep.zones_json)
 
 
 def simulation_throughput(end_s: float = 3600.0, step_s: float = 0.1, seed: int = 1,
@@ -141,9 +162,13 @@ def simulation_throughput(end_s: float = 3600.0, step_s: float = 0.1, seed: int 
         work = Path(tmp)
         demand = make_demand(work, end_s, seed=seed)
         results: dict[str, dict[str, Any]] = {}
-        cmd = plain_sumo_command(demand, work / "plain", end_s, step_s, seed)
+        cmd, zones = _reference_run(demand, work / "plain", end_s, step_s, seed)
         log.info("plain SUMO, %.0f s at %.2f s steps", end_s, step_s)
         results["plain_sumo"] = _child({"kind": "plain", "cmd": cmd, "end_s": end_s})
+        cmd, zones = _reference_run(demand, work / "snapshot", end_s, step_s, seed)
+        log.info("plain SUMO read by the snapshot reader, %.0f s", end_s)
+        results["snapshot_only"] = _child({"kind": "snapshot", "cmd": cmd, "zones": zones,
+                                           "end_s": end_s})
         for name in methods:
             method, options = SIM_METHODS[name]
             log.info("%s, %.0f s at %.2f s steps", name, end_s, step_s)
@@ -159,7 +184,8 @@ def simulation_throughput(end_s: float = 3600.0, step_s: float = 0.1, seed: int 
                    "end_s": end_s, "step_s": step_s, "seed": seed},
         "plain_sumo_sim_s_per_wall_s": plain_rate,
         "runs": results,
-        "ratio_to_plain": {name: results[name]["wall_s"] / plain["wall_s"] for name in methods},
+        "ratio_to_plain": {name: results[name]["wall_s"] / plain["wall_s"]
+                           for name in ("snapshot_only", *methods)},
         "peak_rss_mb": {name: results[name]["peak_rss_mb"] for name in results},
     }
 

@@ -377,8 +377,9 @@ def print_sim(sim: dict, batch: dict) -> None:
         print(f"{name:<16} {r['wall_s']:>8.1f} {r['sim_s_per_wall_s']:>13.1f} {ratio:>8.2f} "
               f"{r['peak_rss_mb']:>8.0f} {_fmt(r.get('plans')):>6} {_fmt(r.get('fallbacks')):>9} "
               f"{_fmt(r.get('solve_s_total'), '.1f'):>9} {_fmt(r.get('build_s_total'), '.1f'):>9}")
-    print("(solves_s: all solver calls; builds_s: building OCPs and solvers, once per platoon "
-          "structure; the rest of wall_s is SUMO, the snapshot, BLOV and the plan checks)")
+    print("(snapshot_only: plain SUMO read every step by the controller's snapshot reader, no "
+          "control; solves_s: all solver calls; builds_s: building OCPs and solvers, once per "
+          "platoon structure; the rest of wall_s is SUMO, the snapshot, BLOV and the plan checks)")
     for name, r in sim["runs"].items():
         st = r.get("solve_times")
         if st and st["count"]:

@@ -34,10 +34,12 @@ def test_benchmark_quick_writes_all_sections(tmp_path):
     assert "one iteration ~ N^" in proc.stdout
     sim = data["sim"]
     assert sim["plain_sumo_sim_s_per_wall_s"] > 1.0          # faster than real time on any machine
-    assert set(sim["ratio_to_plain"]) == {"none", "1+n", "1+n+1", "1+n+1_receding",
+    assert set(sim["ratio_to_plain"]) == {"snapshot_only", "none", "1+n", "1+n+1", "1+n+1_receding",
                                         "1+n+1_triggered"}
+    # the reading-only reference (plain SUMO + the snapshot reader) ran the same simulation
+    assert sim["runs"]["snapshot_only"]["sim_s"] == sim["runs"]["plain_sumo"]["sim_s"]
     assert all(r > 0 for r in sim["ratio_to_plain"].values())
-    assert all(sim["runs"][m]["collisions"] == 0 for m in sim["ratio_to_plain"])
+    assert all(sim["runs"][m]["collisions"] == 0 for m in sim["ratio_to_plain"] if m != "snapshot_only")
     # controlled runs split their wall time: solver calls and solver builds are parts of it
     for m in ("1+n", "1+n+1", "1+n+1_receding", "1+n+1_triggered"):
         r = sim["runs"][m]
@@ -69,7 +71,7 @@ def test_benchmark_sim_only_runs_the_chosen_methods(tmp_path):
     data = json.loads(out.read_text())
     assert data["ocp"] == [] and data["pso"] == [] and data["growth"] is None
     sim = data["sim"]
-    assert set(sim["ratio_to_plain"]) == {"none"}
-    assert set(sim["runs"]) == {"plain_sumo", "none"}
+    assert set(sim["ratio_to_plain"]) == {"snapshot_only", "none"}
+    assert set(sim["runs"]) == {"plain_sumo", "snapshot_only", "none"}
     assert sim["runs"]["none"]["sim_s"] == 60.0
     assert sim["runs"]["none"]["collisions"] == 0
