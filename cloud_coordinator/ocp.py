@@ -604,8 +604,8 @@ class PlatoonOCP:
                 # re-aim at the target from the current state (the follow law may have slowed
                 # the lead down), then keep the safe gap to the vehicle ahead
                 t_rem = horizon_s - k * dt
-                u0 = float(np.clip(2.0 * (target - xs[0] - vs[0] * t_rem) / t_rem ** 2,
-                                   prm.a_min_mps2, prm.a_max_mps2))
+                u0 = _clip(2.0 * (target - xs[0] - vs[0] * t_rem) / t_rem ** 2,
+                           prm.a_min_mps2, prm.a_max_mps2)
                 u0 = min(u0, follow_accel(rear[k] - xs[0], vs[0], speed[k], prm))
             if vs[0] + u0 * dt > prm.v_max_mps:
                 u0 = (prm.v_max_mps - vs[0]) / dt
@@ -617,12 +617,12 @@ class PlatoonOCP:
                 gap_ref = trailing_reference_headway(vs[m - 1], vs[m - 2], prm)
                 ut = 0.5 * (gap - gap_ref) + 1.0 * (vs[m - 2] - vs[m - 1])
                 vt = vs[m - 1]
-                ut = float(np.clip(ut, max(prm.a_min_mps2, (prm.v_min_mps - vt) / dt),
-                                   min(prm.a_max_mps2, (prm.v_max_mps - vt) / dt)))
+                ut = _clip(ut, max(prm.a_min_mps2, (prm.v_min_mps - vt) / dt),
+                           min(prm.a_max_mps2, (prm.v_max_mps - vt) / dt))
                 u.append(ut)
-            u = np.clip(np.array(u), prm.a_min_mps2, prm.a_max_mps2)
+            u = np.array([_clip(uc, prm.a_min_mps2, prm.a_max_mps2) for uc in u])
             controls.append(u)
-            points = np.asarray(self._interval_points(x, u, dt))  # (n_states, len(tau) - 1)
+            points = self._guess_points(x, u, dt)   # (n_states, len(tau) - 1)
             inner.append(list(points[:, :-1].T))
             x = points[:, -1].copy()
             states.append(x.copy())
@@ -691,6 +691,19 @@ class PlatoonOCP:
             traj.states[:-1].T, np.asarray(traj.controls).T, dt)[0]
         return float(np.max(np.abs(np.asarray(nxt).T - traj.states[1:]), initial=0.0))
 
+    def _guess_points(self, x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        """The states at the collocation points of one interval from ``x`` under ``u``,
+        ``(n_states, d)``: the RK4 roll-out (:attr:`_interval_points`), or without guided
+        vehicles the closed-form CAV motion, which that roll-out reproduces (RK4 is exact for
+        a double integrator) without a CasADi call per interval."""
+        if self.model.n_guided:
+            return np.asarray(self._interval_points(x, u, dt))
+        out = np.empty((self.model.n_states, len(self.tau) - 1))
+        for j, t in enumerate(self.tau[1:]):
+            for i, value in self._cav_state_at(x, u, t * dt).items():
+                out[i, j] = value
+        return out
+
     @cached_property
     def _interval_points(self) -> ca.Function:
         """``(X, U, dt) -> [X(tau_1 dt), ..., X(tau_d dt)]``: the roll-out (:attr:`step_function`)
@@ -714,6 +727,11 @@ class PlatoonOCP:
     @cached_property
     def n_variables(self) -> int:
         return self.layout.n_w
+
+
+def _clip(value: float, lower: float, upper: float) -> float:
+    """``float(np.clip(value, lower, upper))`` for scalars, without numpy's call overhead."""
+    return float(min(max(value, lower), upper))
 
 
 def trailing_reference_headway(v_follower_mps: float, v_leader_mps: float,

@@ -93,3 +93,21 @@ def test_eliminated_plan_integrates_the_cavs_exactly():
                     (plan.trailing_position, plan.trailing_speed, plan.trailing_accel)):
         np.testing.assert_allclose(v[1:], v[:-1] + u * dt, atol=1e-6)
         np.testing.assert_allclose(x[1:], x[:-1] + v[:-1] * dt + 0.5 * u * dt ** 2, atol=1e-6)
+
+
+@pytest.mark.parametrize("trailing", [False, True])
+def test_guess_without_guided_vehicles_is_the_rk4_roll_out(trailing):
+    """Without guided vehicles the guess integrates the CAVs in closed form; the RK4 roll-out
+    to the collocation points gives the same states."""
+    snap = paper_instance(0, 3)
+    model = PlatoonModel(0, trailing, PRM)
+    ocp = PlatoonOCP(model, OcpOptions(n_intervals=30))
+    members = (snap.lead, snap.trailing) if trailing else (snap.lead,)
+    x0 = np.array([v.position_m for v in members] + [v.speed_mps for v in members])
+    ahead = (np.linspace(-200.0, 60.0, 31), np.full(31, 9.0))
+    guess = ocp.initial_guess(x0, 28.0, 10.0, ahead)
+    dt = 28.0 / 30
+    for k in range(30):
+        rk4 = np.asarray(ocp._interval_points(guess.states[k], guess.controls[k], dt))
+        np.testing.assert_allclose(rk4[:, -1], guess.states[k + 1], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(rk4[:, :-1].T, guess.inner[k], rtol=0, atol=1e-9)
