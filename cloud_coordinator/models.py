@@ -72,12 +72,9 @@ def blov_acceleration(speed_mps: Any, headway_front_m: Any, headway_back_m: Any,
         vf = ov_forward(headway_front_m, params)
         vb = ov_backward(headway_back_m, params)
     else:
-        hf = np.asarray(headway_front_m, dtype=float)
-        hb = np.asarray(headway_back_m, dtype=float)
-        vf = np.where(np.isinf(hf), ov_forward_free(params),
-                      ov_forward(np.where(np.isinf(hf), 0.0, hf), params))
-        vb = np.where(np.isinf(hb), ov_backward_free(params),
-                      ov_backward(np.where(np.isinf(hb), 0.0, hb), params))
+        # tanh(inf) = 1 exactly, so an inf headway gives ov_*_free bit for bit
+        vf = ov_forward(np.asarray(headway_front_m, dtype=float), params)
+        vb = ov_backward(np.asarray(headway_back_m, dtype=float), params)
         if np.ndim(vf) == 0 and np.ndim(vb) == 0 and np.ndim(speed_mps) == 0:
             vf, vb = float(vf), float(vb)
     return params.sensitivity_per_s * (vf + vb - speed_mps)

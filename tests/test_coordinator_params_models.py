@@ -13,7 +13,8 @@ from cloud_coordinator import (
     ParameterError, Params, akcelik_fuel_rate, blov_acceleration, equilibrium_headway,
     equilibrium_speed, terminal_velocity,
 )
-from cloud_coordinator.models import akcelik_fuel_ml, cav_derivative, ov_backward, ov_forward
+from cloud_coordinator.models import (akcelik_fuel_ml, cav_derivative, ov_backward, ov_backward_free,
+                                      ov_forward, ov_forward_free)
 
 
 # --- parameters ---------------------------------------------------------------------------
@@ -80,6 +81,12 @@ def test_blov_numpy_casadi_agree_and_vectorise():
     # missing neighbours: free-road limits
     free = blov_acceleration(10.0, np.inf, np.inf, p)
     assert free == pytest.approx(0.85 * (0.9 * 7.5 * (1 + math.tanh(20)) - 0.1 * 7.5 * (1 + math.tanh(20)) - 10))
+    # exactly the free-road limits, also element-wise
+    assert free == p.sensitivity_per_s * (ov_forward_free(p) + ov_backward_free(p) - 10.0)
+    mixed = blov_acceleration(np.array([10.0, 10.0]), np.array([np.inf, 22.0]), np.array([5.0, np.inf]), p)
+    assert mixed[0] == blov_acceleration(10.0, np.inf, 5.0, p) == \
+        p.sensitivity_per_s * (ov_forward_free(p) + ov_backward(5.0, p) - 10.0)
+    assert mixed[1] == p.sensitivity_per_s * (ov_forward(22.0, p) + ov_backward_free(p) - 10.0)
 
 
 def test_p_one_has_no_backward_effect():
