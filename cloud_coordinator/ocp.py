@@ -370,15 +370,17 @@ class PlatoonOCP:
         N, nx, nu = opt.n_intervals, mdl.n_states, mdl.n_controls
         d = opt.collocation_degree
         fams = self._families()
-        tau, C, B = radau_scheme(d)
-        ode = mdl.ode
-        fuel_rate = mdl.fuel_function(opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel)
+        tau, _C, _B = radau_scheme(d)
         P, dt, ahead_rear, ahead_speed = parameter_vector(ca.SX, N)
         lay = OcpLayout(s={k: [] for k in fams})
         nlp = NlpAssembly()
         penalty = fuel = reg = 0
-        eliminate = self.eliminates_cav_states
         kept = self._guided_state_indices
+        # one interval's rows and the node rows as SX Functions, built once and called on the
+        # NLP's symbols in every interval (CasADi inlines them): the same expressions as
+        # writing them out N times, built several times faster
+        interval = self._interval_function()
+        node, node_lb, node_ub = self._node_function(fams)
         Xk, blk = nlp.var("X_0", nx)
         lay.x.append(blk)
         Uprev = None
@@ -386,40 +388,81 @@ class PlatoonOCP:
             Uk, reg_k = nlp.control(k, nu, lay, opt, dt, Uprev)
             reg = reg + reg_k
             Uprev = Uk
-            Z = []
-            zblocks = []
+            zvars, zblocks = [], []
             for j in range(1, d):
-                if not kept:
-                    Zj = None
-                else:
+                if kept:
                     Zj, blk = nlp.var(f"Z_{k}_{j}", len(kept))
+                    zvars.append(Zj)
                     zblocks.append(blk)
-                if eliminate:
-                    comps = self._cav_state_at(Xk, Uk, tau[j] * dt)
-                    comps.update({idx: Zj[q] for q, idx in enumerate(kept)})
-                    Zj = ca.vertcat(*[comps[i] for i in range(nx)])
-                Z.append(Zj)
             Xn, blk = nlp.var(f"X_{k + 1}", nx)
-            Z.append(Xn)
             lay.z.append(zblocks)
             lay.x.append(blk)
-            pts = [Xk] + Z
-            for j in range(1, d + 1):
-                xp = sum(C[r, j] * pts[r] for r in range(d + 1))
-                residual = xp - dt * ode(pts[j], Uk)
-                if kept:
-                    nlp.rows([(residual[kept] if eliminate else residual, 0.0, 0.0)])
-                fuel = fuel + dt * B[j] * fuel_rate(pts[j], Uk)
-            if eliminate:
-                # each CAV's interval end: one linear gap row per state (exact integration)
-                end = self._cav_state_at(Xk, Uk, dt)
-                nlp.rows([(ca.vertcat(*[Xn[i] - end[i] for i in sorted(end)]), 0.0, 0.0)])
+            rows_k, fuel_k = interval(Xk, Uk, ca.vertcat(ca.SX(0, 1), *zvars), Xn, dt)
+            nlp.rows([(rows_k, 0.0, 0.0)])
+            fuel = fuel + fuel_k
             Xk = Xn
             # path constraints at node k+1 (soft families)
             S, pen = nlp.slacks(fams, k + 1, lay, opt)
             penalty = penalty + pen
-            nlp.rows(self.node_rows(Xk, S, ahead_rear[k + 1], ahead_speed[k + 1]))
+            nlp.rows([(node(Xk, ca.vertcat(ca.SX(0, 1), *S.values()), ahead_rear[k + 1],
+                            ahead_speed[k + 1]), node_lb, node_ub)])
         finish_nlp(self, lay, nlp, Xk, P, fuel, penalty, reg, tau, fams)
+
+    def _interval_function(self) -> ca.Function:
+        """``(X_k, U_k, Z_k, X_{k+1}, dt) -> (rows, fuel)``: the collocation rows of one
+        interval (all 0 when satisfied) and its fuel quadrature [mL]. ``Z_k`` stacks the inner
+        collocation variables (the guided vehicles' states, or every state, see
+        :attr:`eliminates_cav_states`); with eliminated CAV states their interval end is one
+        linear gap row per state (exact integration), after the collocation rows."""
+        mdl, opt = self.model, self.options
+        nx, d = mdl.n_states, opt.collocation_degree
+        tau, C, B = radau_scheme(d)
+        ode = mdl.ode
+        fuel_rate = mdl.fuel_function(opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel)
+        eliminate = self.eliminates_cav_states
+        kept = self._guided_state_indices
+        Xk, Uk = mdl.symbols
+        Zv = ca.SX.sym("Z", len(kept) * (d - 1))
+        Xn = ca.SX.sym("Xn", nx)
+        dt = ca.SX.sym("dt")
+        pts = [Xk]
+        for j in range(1, d):
+            zj = Zv[(j - 1) * len(kept):j * len(kept)]
+            if eliminate:
+                comps = self._cav_state_at(Xk, Uk, tau[j] * dt)
+                comps.update({idx: zj[q] for q, idx in enumerate(kept)})
+                zj = ca.vertcat(*[comps[i] for i in range(nx)])
+            pts.append(zj)
+        pts.append(Xn)
+        rows, fuel = [], 0
+        for j in range(1, d + 1):
+            xp = sum(C[r, j] * pts[r] for r in range(d + 1))
+            residual = xp - dt * ode(pts[j], Uk)
+            if kept:
+                rows.append(residual[kept] if eliminate else residual)
+            fuel = fuel + dt * B[j] * fuel_rate(pts[j], Uk)
+        if eliminate:
+            end = self._cav_state_at(Xk, Uk, dt)
+            rows.append(ca.vertcat(*[Xn[i] - end[i] for i in sorted(end)]))
+        return ca.Function("ocp_interval", [Xk, Uk, Zv, Xn, dt], [ca.vertcat(*rows), fuel])
+
+    def _node_function(self, families: dict[str, int]) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+        """``(X, S, ahead rear, ahead speed) -> rows`` of :meth:`node_rows` (``S``: the node's
+        slacks stacked in the order of ``families``) and the rows' lower and upper bounds."""
+        X = ca.SX.sym("X", self.model.n_states)
+        Sv = ca.SX.sym("S", sum(families.values()))
+        S, at = {}, 0
+        for fam, size in families.items():
+            S[fam] = Sv[at:at + size]
+            at += size
+        rear, speed = ca.SX.sym("rear"), ca.SX.sym("speed")
+        rows = self.node_rows(X, S, rear, speed)
+        lb, ub = [], []
+        for expr, lo, hi in rows:
+            lb.extend(np.broadcast_to(np.asarray(lo, float), (expr.shape[0],)).tolist())
+            ub.extend(np.broadcast_to(np.asarray(hi, float), (expr.shape[0],)).tolist())
+        fn = ca.Function("ocp_node_rows", [X, Sv, rear, speed], [ca.vertcat(*[e for e, _, _ in rows])])
+        return fn, np.array(lb), np.array(ub)
 
     def node_rows(self, Xk, S: dict, ahead_rear_k, ahead_speed_k) -> list[tuple]:
         """Soft path-constraint rows ``(expr, lower, upper)`` at one node: state ``Xk``, slacks
