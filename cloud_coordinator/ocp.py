@@ -370,7 +370,7 @@ class PlatoonOCP:
         N, nx, nu = opt.n_intervals, mdl.n_states, mdl.n_controls
         d = opt.collocation_degree
         fams = self._families()
-        tau, _C, _B = radau_scheme(d)
+        tau = radau_scheme(d)[0]
         P, dt, ahead_rear, ahead_speed = parameter_vector(ca.SX, N)
         lay = OcpLayout(s={k: [] for k in fams})
         nlp = NlpAssembly()
@@ -456,13 +456,10 @@ class PlatoonOCP:
             S[fam] = Sv[at:at + size]
             at += size
         rear, speed = ca.SX.sym("rear"), ca.SX.sym("speed")
-        rows = self.node_rows(X, S, rear, speed)
-        lb, ub = [], []
-        for expr, lo, hi in rows:
-            lb.extend(np.broadcast_to(np.asarray(lo, float), (expr.shape[0],)).tolist())
-            ub.extend(np.broadcast_to(np.asarray(hi, float), (expr.shape[0],)).tolist())
-        fn = ca.Function("ocp_node_rows", [X, Sv, rear, speed], [ca.vertcat(*[e for e, _, _ in rows])])
-        return fn, np.array(lb), np.array(ub)
+        rows = NlpAssembly()
+        rows.rows(self.node_rows(X, S, rear, speed))
+        fn = ca.Function("ocp_node_rows", [X, Sv, rear, speed], [ca.vertcat(*rows.g)])
+        return fn, np.array(rows.lbg), np.array(rows.ubg)
 
     def node_rows(self, Xk, S: dict, ahead_rear_k, ahead_speed_k) -> list[tuple]:
         """Soft path-constraint rows ``(expr, lower, upper)`` at one node: state ``Xk``, slacks

@@ -138,11 +138,6 @@ def make_demand(work: Path, end_s: float, veh_per_hour: float = 500.0, seed: int
                        end_s=end_s)
 
 
-def plain_sumo_command(demand: Path, out: Path, end_s: float, step_s: float, seed: int) -> list[str]:
-    """The command line run_one would give SUMO, for the plain-SUMO reference."""
-    return _reference_run(demand, out, end_s, step_s, seed)[0]
-
-
 def _reference_run(demand: Path, out: Path, end_s: float, step_s: float,
                    seed: int) -> tuple[list[str], str]:
     """(SUMO command line of run_one, the prepared zones file) for the reference runs."""
