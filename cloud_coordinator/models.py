@@ -187,7 +187,7 @@ def tractive_power_kw(speed_mps: Any, accel_mps2: Any, params: Params,
     """
     v, a = speed_mps, accel_mps2
     raw = (params.drag_d1_kn * v + params.drag_d2_kn_per_mps * v * v
-           + params.drag_d3_kn_per_mps2 * v * v * v + params.mass_kg * a * v / 1000.0)
+           + params.drag_d3_kn_s2_per_m2 * v * v * v + params.mass_kg * a * v / 1000.0)
     if smooth_eps_kw is None:
         return _fmax(raw, 0.0)
     return _smooth_pos(raw, smooth_eps_kw)

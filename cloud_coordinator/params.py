@@ -72,18 +72,12 @@ class Params:
     """d_1 [kN]: rolling-resistance term of the resistive power (times v in m/s gives kW)."""
     drag_d2_kn_per_mps: float = 0.0171
     """d_2 [kN/(m/s)]."""
-    drag_d3_kn_per_mps2: float = 0.000672
+    drag_d3_kn_s2_per_m2: float = 0.000672
     """d_3 [kN/(m/s)^2]: aerodynamic term."""
     mass_kg: float = 1680.0
     """Vehicle mass m [kg]; the model converts m*a*v from W to kW."""
 
-    # --- infrastructure and time ---------------------------------------------------------
-    cz_length_m: float = 300.0
-    """Control zone length [m] upstream of the stop line."""
-    oz_length_m: float = 500.0
-    """Observation zone length [m] upstream of the CZ."""
-    dt_s: float = 0.5
-    """Time step [s] of the paper's simulation and of the optimiser's control grid."""
+    # --- terminal condition ------------------------------------------------------------
     x0_max_m: float = 5.0
     """x_0^max [m] of eq. 19: the lead CAV may end at most this far before the stop line.
     Not given numerically in the paper."""
@@ -97,8 +91,7 @@ class Params:
                 raise ParameterError(f"Params.{f.name}: must be finite, got {value!r}")
         positive = (
             "v_max_mps", "a_max_mps2", "vehicle_length_m", "h_c_m", "sensitivity_per_s",
-            "v_max_forward_mps", "v_max_backward_mps", "mass_kg", "cz_length_m",
-            "oz_length_m", "dt_s",
+            "v_max_forward_mps", "v_max_backward_mps", "mass_kg",
         )
         for name in positive:
             if getattr(self, name) <= 0:
@@ -106,7 +99,7 @@ class Params:
         non_negative = (
             "v_min_mps", "d_safe_m", "cav_time_gap_s", "w_position", "w_speed", "w_gap", "fuel_idle_mlps",
             "fuel_beta1_ml_per_kj", "fuel_beta2_ml_per_kj_mps2", "drag_d1_kn",
-            "drag_d2_kn_per_mps", "drag_d3_kn_per_mps2", "x0_max_m",
+            "drag_d2_kn_per_mps", "drag_d3_kn_s2_per_m2", "x0_max_m",
         )
         for name in non_negative:
             if getattr(self, name) < 0:
@@ -133,5 +126,17 @@ class Params:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise ParameterError(f"{source}: unknown parameter key {unknown[0]!r}")
+            hint = _NOT_A_MODEL_PARAMETER.get(unknown[0])
+            raise ParameterError(f"{source}: unknown parameter key {unknown[0]!r}"
+                                 + (f" ({hint})" if hint else ""))
         return cls(**dict(values))
+
+
+#: Table 1 entries that are not model parameters here, and where they are set instead.
+_NOT_A_MODEL_PARAMETER = {
+    "cz_length_m": "the CZ length is the run config's cz_length_m, or the scenario's detectors",
+    "oz_length_m": "the OZ length is the run config's oz_length_m, or the scenario's detectors",
+    "drag_d3_kn_per_mps2": "renamed drag_d3_kn_s2_per_m2: its unit is kN/(m/s)^2",
+    "dt_s": "the simulation step is the run config's step_length_s; the OCP's grid is the "
+            "method option n_intervals over the horizon",
+}

@@ -272,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
         for method in args.methods:
             config = RunConfig(scenario=str(scenarios[case]), demand=str(demands[case]), method=method,
                                seed=case.seed, end_s=end_s, step_length_s=case.step,
-                               params=Params(p=case.p, cz_length_m=case.cz, oz_length_m=args.oz_length))
+                               params=Params(p=case.p))   # the zones are the built scenario's detectors
             jobs.append((case, method, RunSpec(config, str(out / "runs"), True, tuple(command), True)))
     deadline = t0 + 60.0 * budget_min
     results: dict[int, tuple[Case, str, RunResult]] = {}

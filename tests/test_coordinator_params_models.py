@@ -25,8 +25,19 @@ def test_table1_defaults():
     assert (p.h_c_m, p.p, p.sensitivity_per_s, p.vehicle_length_m) == (20.0, 0.9, 0.85, 5.0)
     assert (p.w_position, p.w_speed, p.w_gap) == (1e5, 1e4, 1e2)
     assert (p.fuel_idle_mlps, p.fuel_beta1_ml_per_kj, p.fuel_beta2_ml_per_kj_mps2) == (0.666, 0.072, 0.0344)
-    assert (p.drag_d1_kn, p.drag_d2_kn_per_mps, p.drag_d3_kn_per_mps2, p.mass_kg) == (0.0269, 0.0171, 0.000672, 1680.0)
-    assert (p.cz_length_m, p.oz_length_m, p.dt_s) == (300.0, 500.0, 0.5)
+    assert (p.drag_d1_kn, p.drag_d2_kn_per_mps, p.drag_d3_kn_s2_per_m2, p.mass_kg) == (0.0269, 0.0171, 0.000672, 1680.0)
+
+
+@pytest.mark.parametrize("key, where", [("cz_length_m", "run config's cz_length_m"),
+                                        ("oz_length_m", "run config's oz_length_m"),
+                                        ("dt_s", "n_intervals"),
+                                        ("drag_d3_kn_per_mps2", "drag_d3_kn_s2_per_m2")])
+def test_table1_entries_that_are_not_model_parameters_are_refused_with_a_pointer(key, where):
+    # the zone lengths and the time step were once Params fields that nothing read
+    with pytest.raises(ParameterError, match="unknown parameter key") as err:
+        Params.from_mapping({key: 1.0}, source="cfg.json")
+    assert where in str(err.value) and "cfg.json" in str(err.value)
+    assert not hasattr(Params(), key)
 
 
 def test_params_frozen():
