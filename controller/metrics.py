@@ -29,7 +29,7 @@ VEHICLE_COLUMNS = (
     "id", "kind", "type", "approach", "approach_edge", "depart_s", "arrival_s", "completed",
     "cz_entry_s", "cz_exit_s", "cz_travel_time_s", "idle_time_s", "mean_headway_cz_m",
     "fuel_akcelik_cz_ml", "fuel_sumo_mg", "route_length_m", "time_loss_s",
-    "blov_commands", "blov_overrides",
+    "commanded_steps", "overridden_steps",
 )
 
 
@@ -99,9 +99,12 @@ def parse_tripinfo(path: str | Path) -> dict[str, dict[str, float | str]]:
 
 
 def vehicle_rows(recorder: Recorder, tripinfo: Mapping[str, Mapping[str, Any]],
-                 approach_edges: Mapping[str, str], blov_commands: Mapping[str, int],
-                 blov_overrides: Mapping[str, int], kind_of: Mapping[str, str]) -> list[dict[str, Any]]:
-    """One row per vehicle seen in the simulation or in tripinfo, ordered by first appearance then id."""
+                 approach_edges: Mapping[str, str], commanded_steps: Mapping[str, int],
+                 overridden_steps: Mapping[str, int], kind_of: Mapping[str, str]) -> list[dict[str, Any]]:
+    """One row per vehicle seen in the simulation or in tripinfo, ordered by first appearance then id.
+
+    ``commanded_steps`` / ``overridden_steps``: per vehicle, the steps in which the controller set
+    its speed (any source: BLOV, the method's plans, faults) and those in which SUMO changed it."""
     rows = []
     ids = set(recorder.records) | set(tripinfo)
 
@@ -134,8 +137,8 @@ def vehicle_rows(recorder: Recorder, tripinfo: Mapping[str, Mapping[str, Any]],
             "fuel_sumo_mg": trip.get("fuel_sumo_mg", math.nan),
             "route_length_m": trip.get("route_length_m", math.nan),
             "time_loss_s": trip.get("time_loss_s", math.nan),
-            "blov_commands": int(blov_commands.get(vid, 0)),
-            "blov_overrides": int(blov_overrides.get(vid, 0)),
+            "commanded_steps": int(commanded_steps.get(vid, 0)),
+            "overridden_steps": int(overridden_steps.get(vid, 0)),
         })
     return rows
 
