@@ -86,6 +86,7 @@ class OcpOptions:
     collocation_degree: int = 3
     """Radau IIA collocation points per interval (order 2d-1, L-stable: fits stiff BLOV)."""
     rollout_substeps: int = 8
+    """RK4 sub-steps per interval of the roll-outs used for the initial guess and checks."""
     exact_cav_states: bool = True
     """Collocation only: the controlled CAVs are double integrators with a piecewise-constant
     acceleration, so their states inside an interval are known in closed form
@@ -94,7 +95,7 @@ class OcpOptions:
     each CAV's interval end is one linear gap row instead of its collocation rows. The NLP
     (feasible set and objective, in the remaining variables) is the same problem; it has fewer
     variables and rows. False keeps every inner state a variable (the formulation before
-    2026-12-15). Degree 1 (implicit Euler) is not exact for them, so it is never eliminated."""
+    commit 828c9e2). Degree 1 (implicit Euler) is not exact for them, so it is never eliminated."""
     transcription: str = "collocation"
     """"collocation" (Radau, :class:`PlatoonOCP`) or "multiple_shooting" (RK4 interval maps,
     stage-wise for fatrop, :class:`shooting.ShootingOCP`)."""
@@ -104,7 +105,6 @@ class OcpOptions:
     """"MX": the multiple-shooting NLP calls one interval-map Function per interval (its
     derivatives are generated once, small); "SX": everything expanded into one expression graph
     (the whole-NLP exact Hessian is then much more expensive to evaluate, measured)."""
-    """RK4 sub-steps per interval of the roll-outs used for the initial guess and checks."""
     fuel_smooth_eps: float = 2.0
     """Smoothing width eps [kW] of the clip P_T = max(0, .) in Akcelik's model. Tractive powers
     are tens of kW, so a narrower kink (0.1 kW was tried) makes IPOPT need 2-4x the
@@ -117,7 +117,8 @@ class OcpOptions:
     scaled problem, so this also sets how far a plan is converged. Measured on the 188 problems
     of a 900 s ``1+n+1`` recording (124 of them lone CAVs, J of 20-50): with 1e4 the lone CAVs'
     planned fuel is 4.6 % above that of the converged plans; with 10 every plan is within 0.1 % of
-    a tol = 1e-8 re-solve's objective, for 45 % more solve time. 1e4 is kept as the default
+    a tol = 1e-8 re-solve's objective, for 45 % more solve time on that replay (in closed loop the
+    total solve time barely changed). 1e4 is kept as the default
     because the converged plans are not better traffic: see the method option ``cost_scale`` in
     the README."""
     accel_reg: float = 0.5

@@ -33,9 +33,13 @@ from typing import Iterable, Sequence
 import numpy as np
 
 
-GUIDANCE_RANGE_M = 30.0
-"""Default ``max_gap_m`` [m]: the largest front-bumper headway at which a vehicle still counts as
-following the one ahead, h_c + 10 m. BLOV's forward term (eq. 4) is saturated beyond about
+GUIDANCE_MARGIN_M = 10.0
+"""How far beyond h_c [m] a vehicle still counts as following the one ahead (see
+:data:`GUIDANCE_RANGE_M`); the closed-loop methods' default ``max_gap_m`` is h_c + this."""
+
+GUIDANCE_RANGE_M = 20.0 + GUIDANCE_MARGIN_M
+"""Default ``max_gap_m`` [m] of :func:`form_platoons`: the largest front-bumper headway at which a
+vehicle still counts as following the one ahead, h_c + 10 m at Table 1's h_c = 20 m. BLOV's forward term (eq. 4) is saturated beyond about
 h_c + 5 m (its slope there is below 2e-4 of its peak at h_c), so a vehicle farther back does not
 respond to its leader at all; putting it into the platoon makes the OCP brake the lead to wait for
 it (measured: a lead planned to a standstill for an HDV 97 m behind). Not in the paper, whose

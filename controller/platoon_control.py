@@ -31,7 +31,9 @@ into the per-step controller:
    snapshot has other members than the plan's. Otherwise the plan is kept until the next check
    (counted as ``replans_skipped``; the causes of the re-plans as ``replan_triggers``).
    Either way a platoon whose lead is still before the stop line more than ``missed_window_s``
-   after its t_f is re-planned for the next window.
+   after its t_f is re-planned for the next window, unless the lead is within
+   ``min_plan_distance_m`` of the stop line: then its CAVs are handed to SUMO until it crosses.
+   Nothing is planned that close to the line (no new platoon, re-plan or retry either).
 6. **End.** The plan ends when the lead leaves the CZ (crosses into the junction, or leaves the
    approach): lead and trailing CAV go back to SUMO's car-following model. A trailing CAV that
    disappears turns the platoon into a ``1+n`` one (the lead keeps its plan); a lead that
@@ -45,8 +47,8 @@ which obeys the signal and keeps safe gaps, the event is counted, and planning i
 ``retry_period_s`` while the lead is still far enough from the stop line. A re-plan that falls back releases
 CAVs that were following the previous plan (``setSpeed(-1)``: they do not keep the last commanded
 speed). A planner that raises is treated the same way (reason ``exception:<type>``); nothing
-reaches the simulation loop as an exception. ``max_iter`` (IPOPT iterations, null = the solver's
-default) and ``time_budget_s`` bound a solve, e.g. ``max_iter: 0`` forces every solve to fail.
+reaches the simulation loop as an exception. ``max_iter`` (IPOPT iterations, null = ``SolverOptions.max_iter``,
+300) and ``time_budget_s`` bound a solve, e.g. ``max_iter: 0`` forces every solve to fail.
 
 **Recording.** ``record_problems: true`` writes every coordinator call's inputs (platoon, signal
 window, vehicle ahead, which earlier plan gave the warm start) and outcome to
@@ -76,7 +78,7 @@ from cloud_coordinator.coordinator import CoordinatorOptions, Plan
 from cloud_coordinator.ocp import OcpOptions
 from cloud_coordinator.problems import ProblemRecorder
 from cloud_coordinator.solvers import SolverOptions
-from cloud_coordinator.platoon import GUIDANCE_RANGE_M, VehicleState as PlanVehicle
+from cloud_coordinator.platoon import GUIDANCE_MARGIN_M, VehicleState as PlanVehicle
 
 from .blov import blov_speed_commands
 from .errors import ConfigError
@@ -269,6 +271,60 @@ def _free_vehicle_prediction(t0: float, x0: float, v0: float, green_s: float, v_
     return t, x, v
 
 
+#: Method option checks of :class:`PlatoonMethod`: option -> (kind, least value, null allowed).
+#: Kinds: "positive" (a finite number > 0), "non_negative" (>= 0), "int" (an integer >= the least
+#: value) and "bool". A bool is never accepted as a number, although Python's True == 1.
+_OPTION_CHECKS: dict[str, tuple[str, float, bool]] = {
+    "replan_period_s": ("positive", 0, True),
+    "replan_tolerance_m": ("positive", 0, True),
+    "replan_tolerance_mps": ("positive", 0, True),
+    "cost_scale": ("positive", 0, True),
+    "max_gap_m": ("positive", 0, True),
+    "time_budget_s": ("positive", 0, False),
+    "retry_period_s": ("positive", 0, False),
+    "min_plan_distance_m": ("positive", 0, False),
+    "missed_window_s": ("positive", 0, False),
+    "ahead_gap_time_s": ("non_negative", 0, True),
+    "max_cached_solvers": ("int", 1, True),
+    "max_iter": ("int", 0, True),
+    "n_intervals": ("int", 2, True),
+    "max_guided": ("int", 0, False),
+    "min_guided": ("int", 0, False),
+    "max_retries": ("int", 0, False),
+    "record_problems": ("bool", 0, False),
+    "members_lead_again": ("bool", 0, False),
+    "exact_cav_states": ("bool", 0, False),
+}
+
+
+def _check_platoon_options(method: str, opts: Mapping[str, Any]) -> None:
+    """Raise :class:`ConfigError` naming the method and the option for the first bad value."""
+    for key, (kind, least, nullable) in _OPTION_CHECKS.items():
+        val = opts[key]
+        if val is None and nullable:
+            continue
+        is_number = isinstance(val, (int, float)) and not isinstance(val, bool)
+        if kind == "bool":
+            ok, want = isinstance(val, bool), "true or false"
+        elif kind == "int":
+            ok, want = isinstance(val, int) and not isinstance(val, bool) and val >= least, \
+                f"an integer >= {least:g}"
+        elif kind == "positive":
+            ok, want = is_number and math.isfinite(val) and val > least, "a number > 0"
+        else:
+            ok, want = is_number and math.isfinite(val) and val >= least, "a number >= 0"
+        if not ok:
+            raise ConfigError(f"method {method!r}: option {key!r} must be {want}"
+                              f"{' or null' if nullable else ''}, got {val!r}")
+    if opts["min_guided"] > opts["max_guided"]:
+        raise ConfigError(f"method {method!r}: option 'min_guided' ({opts['min_guided']}) must not "
+                          f"exceed 'max_guided' ({opts['max_guided']})")
+    for key in ("replan_tolerance_m", "replan_tolerance_mps"):
+        if opts[key] is not None and opts["replan_period_s"] is None:
+            raise ConfigError(f"method {method!r}: option {key!r} needs 'replan_period_s' (the "
+                              "period of the deviation check)")
+
+
 class PlatoonMethod(Method):
     """Base of the ``1+n+1`` and ``1+n`` closed-loop methods (see the module docstring)."""
 
@@ -281,7 +337,7 @@ class PlatoonMethod(Method):
         "replan_tolerance_mps": None,
         "max_guided": 20,
         "min_guided": 0,
-        "max_gap_m": GUIDANCE_RANGE_M,
+        "max_gap_m": None,
         "max_cached_solvers": None,
         "time_budget_s": 10.0,
         "n_intervals": None,
@@ -305,43 +361,13 @@ class PlatoonMethod(Method):
         super().__init__(params, options)
         opts = {**self.DEFAULTS, **self.options}
         self.opts = opts
-        rp = opts["replan_period_s"]
-        if rp is not None and (not isinstance(rp, (int, float)) or not math.isfinite(rp) or rp <= 0):
-            raise ConfigError(f"method {self.name!r}: option 'replan_period_s' must be > 0 or null, got {rp!r}")
-        for key in ("replan_tolerance_m", "replan_tolerance_mps", "cost_scale"):
-            val = opts[key]
-            if val is not None and (isinstance(val, bool) or not isinstance(val, (int, float))
-                                    or not math.isfinite(val) or val <= 0):
-                raise ConfigError(f"method {self.name!r}: option {key!r} must be a number > 0 or null, "
-                                  f"got {val!r}")
-        for key in ("replan_tolerance_m", "replan_tolerance_mps"):
-            if opts[key] is not None and rp is None:
-                raise ConfigError(f"method {self.name!r}: option {key!r} needs 'replan_period_s' (the "
-                                  "period of the deviation check)")
+        _check_platoon_options(self.name, opts)
         self.event_triggered = (opts["replan_tolerance_m"] is not None
                                 or opts["replan_tolerance_mps"] is not None)
-        for key in ("max_gap_m", "time_budget_s", "retry_period_s", "min_plan_distance_m",
-                    "missed_window_s"):
-            val = opts[key]
-            if not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
-                raise ConfigError(f"method {self.name!r}: option {key!r} must be a number > 0, got {val!r}")
-        for key, least in (("max_cached_solvers", 1), ("max_iter", 0)):
-            val = opts[key]
-            if val is not None and (not isinstance(val, int) or isinstance(val, bool) or val < least):
-                raise ConfigError(f"method {self.name!r}: option {key!r} must be an integer >= {least} "
-                                  f"or null, got {val!r}")
         mcs, mi = opts["max_cached_solvers"], opts["max_iter"]
-        for key in ("record_problems", "members_lead_again", "exact_cav_states"):
-            if not isinstance(opts[key], bool):
-                raise ConfigError(f"method {self.name!r}: option {key!r} must be true or false, "
-                                  f"got {opts[key]!r}")
-        for key in ("max_guided", "min_guided", "max_retries"):
-            if not isinstance(opts[key], int) or opts[key] < 0:
-                raise ConfigError(f"method {self.name!r}: option {key!r} must be an integer >= 0, "
-                                  f"got {opts[key]!r}")
         ocp_kwargs: dict[str, Any] = {"exact_cav_states": opts["exact_cav_states"]}
         if opts["n_intervals"] is not None:
-            ocp_kwargs["n_intervals"] = int(opts["n_intervals"])
+            ocp_kwargs["n_intervals"] = opts["n_intervals"]
         if opts["cost_scale"] is not None:
             ocp_kwargs["cost_scale"] = float(opts["cost_scale"])
         ocp = OcpOptions(**ocp_kwargs)
@@ -350,6 +376,9 @@ class PlatoonMethod(Method):
                                        CoordinatorOptions(ocp=ocp, solver=SolverOptions(
                                            max_wall_time_s=budget, **({} if mi is None else {"max_iter": mi})),
                                                           time_budget_s=budget, max_cached_solvers=mcs))
+        self.max_gap_m = (float(params.h_c_m) + GUIDANCE_MARGIN_M if opts["max_gap_m"] is None
+                          else float(opts["max_gap_m"]))
+        """Guidance range [m]: a vehicle farther than this behind its leader is not guided."""
         gap_time = opts["ahead_gap_time_s"]
         self.ahead_gap_time_s = (self.coordinator.d_star / self.coordinator.v_star
                                  if gap_time is None else float(gap_time))
@@ -424,7 +453,7 @@ class PlatoonMethod(Method):
         psnaps = form_platoons([self._plan_vehicle(v) for v in lane], self.coordinator_method,
                                max_guided=int(self.opts["max_guided"]),
                                min_guided=int(self.opts["min_guided"]),
-                               max_gap_m=float(self.opts["max_gap_m"]))
+                               max_gap_m=self.max_gap_m)
         if not psnaps or psnaps[0].lead.vehicle_id != lead.id:
             return None
         return psnaps[0], [v.id for v in lane]
@@ -466,19 +495,19 @@ class PlatoonMethod(Method):
         return window, g, r
 
     def _plan(self, snap: "Snapshot", lead: "VehicleState", previous: _Active | None) -> bool:
-        formed = self._form(snap, lead)
-        if formed is None:
-            return False
-        psnap, _ = formed
-        ahead = self._predict_ahead(snap, lead)
-        sig = self._signal_window(snap, lead, ahead)
-        if sig is None:
-            return False
-        window, g, r = sig
-        warm = previous.plan.warm_start if previous is not None and previous.following else None
         try:
+            formed = self._form(snap, lead)
+            if formed is None:
+                return False
+            psnap, _ = formed
+            ahead = self._predict_ahead(snap, lead)
+            sig = self._signal_window(snap, lead, ahead)
+            if sig is None:
+                return False
+            window, g, r = sig
+            warm = previous.plan.warm_start if previous is not None and previous.following else None
             plan = self.coordinator.plan(psnap, window, snap.time_s, warm_start=warm, ahead=ahead)
-        except Exception as exc:  # noqa: BLE001 - the coordinator should not raise; never into SUMO
+        except Exception as exc:  # noqa: BLE001 - planning should not raise; never into SUMO
             reason = f"exception:{type(exc).__name__}"
             log.warning("t=%.1f platoon %s: planning raised %s: %s; CAVs follow SUMO", snap.time_s,
                         lead.id, type(exc).__name__, exc)
@@ -780,7 +809,8 @@ class GlosaMethod(Method):
         super().__init__(params, options)
         self.opts = {**self.DEFAULTS, **self.options}
         for key, val in self.opts.items():
-            if not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
+            if (isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val)
+                    or val <= 0):
                 raise ConfigError(f"method 'glosa': option {key!r} must be a number > 0, got {val!r}")
 
     def prepare_demand(self, demand: Path, work_dir: Path) -> Path:

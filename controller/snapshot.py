@@ -1,7 +1,7 @@
 """One read of SUMO per step into a plain, immutable :class:`Snapshot`.
 
-:class:`SnapshotReader` sets up TraCI subscriptions once (each vehicle on departure, the zone detectors,
-the controlled traffic light) and turns their results into :class:`VehicleState` tuples. Methods, the
+:class:`SnapshotReader` sets up TraCI subscriptions once (each vehicle when a zone detector first lists
+it, the zone detectors, the controlled traffic light) and turns their results into :class:`VehicleState` tuples. Methods, the
 BLOV driver and the recorder read the snapshot, never the simulator, so a step costs one batch of
 subscription reads.
 

@@ -100,3 +100,41 @@ def test_exact_cav_states_reaches_the_coordinator():
     assert create_method("1+n+1", Params(), {}).coordinator.options.ocp.exact_cav_states is True
     method = create_method("1+n", Params(), {"exact_cav_states": False})
     assert method.coordinator.options.ocp.exact_cav_states is False
+
+
+@pytest.mark.parametrize("key, bad, want", [
+    ("n_intervals", 1, "an integer >= 2 or null"),
+    ("n_intervals", 2.7, "an integer >= 2 or null"),
+    ("n_intervals", "abc", "an integer >= 2 or null"),
+    ("ahead_gap_time_s", -5, "a number >= 0 or null"),
+    ("ahead_gap_time_s", "long", "a number >= 0 or null"),
+    ("max_guided", True, "an integer >= 0,"),
+    ("min_guided", 1.5, "an integer >= 0,"),
+    ("max_retries", -1, "an integer >= 0,"),
+    ("time_budget_s", True, "a number > 0,"),
+    ("replan_period_s", True, "a number > 0 or null"),
+    ("missed_window_s", float("inf"), "a number > 0,"),
+    ("max_iter", -1, "an integer >= 0 or null"),
+])
+def test_bad_numeric_options_are_refused_naming_the_option(key, bad, want):
+    # each of these was once accepted silently (a bool as a number, 2.7 cut to 2, a negative
+    # gap time) or reached the solver as a traceback
+    with pytest.raises(ConfigError, match=f"method '1\\+n\\+1': option '{key}' must be {want}"):
+        create_method("1+n+1", Params(), {key: bad})
+
+
+def test_min_guided_above_max_guided_is_refused_at_start():
+    with pytest.raises(ConfigError, match="'min_guided' \\(25\\) must not exceed 'max_guided' \\(20\\)"):
+        create_method("1+n", Params(), {"min_guided": 25})
+    assert create_method("1+n", Params(), {"min_guided": 20}).opts["min_guided"] == 20
+
+
+def test_gap_time_zero_is_allowed_and_reaches_the_method():
+    assert create_method("1+n+1", Params(), {"ahead_gap_time_s": 0}).ahead_gap_time_s == 0.0
+
+
+def test_default_guidance_range_follows_h_c():
+    # the range is where BLOV's forward term stops responding (h_c + 10 m), so it moves with h_c
+    assert create_method("1+n+1", Params(), {}).max_gap_m == 30.0
+    assert create_method("1+n+1", Params(h_c_m=25.0), {}).max_gap_m == 35.0
+    assert create_method("1+n", Params(h_c_m=25.0), {"max_gap_m": 50}).max_gap_m == 50.0
