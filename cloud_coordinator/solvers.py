@@ -9,7 +9,10 @@ signature on a stage-wise layout (:mod:`.shooting`); the particle-swarm baseline
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -168,13 +171,48 @@ class IpoptBackend:
                            ocp.layout.n_g, warm)
 
 
+@contextlib.contextmanager
+def _signals_passed_through():
+    """Deliver a SIGINT or SIGTERM that arrives during a solve once the solve has returned.
+
+    CasADi checks for signals inside the solver and turns the KeyboardInterrupt raised by Python's
+    handler into a failed solve (IPOPT: ``NonIpopt_Exception_Thrown``): a Ctrl-C would then only
+    make one plan fall back and the run go on. The signals are noted here and raised again after
+    the call. Only in the main thread, where Python runs signal handlers.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    noted: list[int] = []
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def note(signum, frame):
+        noted.append(signum)
+        raise KeyboardInterrupt      # what CasADi expects from a signal: it stops the solver
+
+    for sig, handler in previous.items():
+        if handler not in (signal.SIG_IGN, None):
+            signal.signal(sig, note)
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            if handler not in (signal.SIG_IGN, None):
+                signal.signal(sig, handler)
+    if noted:
+        signal.raise_signal(noted[0])
+
+
 def _run_nlpsol(name: str, solver: Any, args: dict[str, Any], status_of, n_g: int,
                 warm: bool) -> SolveResult:
-    """Call a CasADi nlpsol; a crash becomes an ``exception:<Type>`` status, never an exception."""
+    """Call a CasADi nlpsol; a crash becomes an ``exception:<Type>`` status, never an exception.
+
+    A SIGINT or SIGTERM during the call is raised again after it (not a failed solve)."""
     w0 = args["x0"]
     t0 = time.perf_counter()
     try:
-        sol = solver(**args)
+        with _signals_passed_through():
+            sol = solver(**args)
         stats = solver.stats()
         status = status_of(stats)
         iters = int(stats.get("iter_count", -1))

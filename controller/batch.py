@@ -8,19 +8,38 @@ the top-level function :func:`controller.runner.execute_run` on a picklable :cla
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import os
+import re
+import signal
 import tempfile
-from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed, wait
 from pathlib import Path
 from typing import Iterable, Sequence
 
 from .config import RunConfig
-from .errors import ConfigError, OutputError
+from .errors import ConfigError, OutputError, RunInterrupted
 from .runner import RunResult, RunSpec, execute_run, run_name
 
-__all__ = ["build_specs", "check_output_dir", "local_executor", "run_batch", "format_summary"]
+__all__ = ["build_specs", "check_output_dir", "local_executor", "run_batch", "format_summary",
+           "BatchInterrupted", "stop_workers"]
+
+#: after a Ctrl-C, how long [s] the local workers may take to stop by themselves before SIGTERM
+STOP_GRACE_S = 5.0
+
+#: the hidden work folder of a run in progress (controller.runner.run_one): .NAME.partial-PID-HEX
+_PARTIAL = re.compile(r"^\..+\.partial-(\d+)-[0-9a-f]{8}$")
+
+
+class BatchInterrupted(RunInterrupted):
+    """Ctrl-C or SIGTERM stopped a batch; ``results`` has a row for every run (the unfinished
+    ones failed with ``interrupted``)."""
+
+    def __init__(self, results: list[RunResult]) -> None:
+        super().__init__("batch interrupted")
+        self.results = results
 
 log = logging.getLogger(__name__)
 
@@ -55,12 +74,35 @@ def check_output_dir(out_dir: str | Path, names: Iterable[str], overwrite: bool)
     except OSError as exc:
         raise OutputError(f"{out}: the output folder is not writable ({exc.strerror or exc}) "
                           f"(field '--out')") from None
+    _remove_stale_partials(out)
     if not overwrite:
         existing = [n for n in names if (out / n).exists()]
         if existing:
             more = f" and {len(existing) - 1} more" if len(existing) > 1 else ""
             raise OutputError(f"{out / existing[0]}{more}: the output folder already holds results "
                               f"(use --overwrite)")
+
+
+def _remove_stale_partials(out: Path) -> None:
+    """Remove the work folders of runs whose process is gone (killed: SIGKILL, a power cut).
+
+    A live run's folder (its process still exists on this machine) is left alone."""
+    import shutil
+    for entry in out.iterdir():
+        m = _PARTIAL.match(entry.name)
+        if m is None or not entry.is_dir():
+            continue
+        pid = int(m.group(1))
+        try:
+            os.kill(pid, 0)
+            continue                      # alive (or not ours to signal): leave it
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        log.warning("%s: removing the work folder of an interrupted run (process %d is gone)",
+                    entry, pid)
+        shutil.rmtree(entry, ignore_errors=True)
 
 
 def local_executor(jobs: int) -> ProcessPoolExecutor:
@@ -73,17 +115,35 @@ def local_executor(jobs: int) -> ProcessPoolExecutor:
 
 def run_batch(specs: Sequence[RunSpec], jobs: int = 1, executor: Executor | None = None,
               progress: bool = True) -> list[RunResult]:
-    """Run every spec; results in the order of ``specs``. A failed run does not stop the others."""
+    """Run every spec; results in the order of ``specs``. A failed run does not stop the others.
+
+    Ctrl-C (or SIGTERM to this process) stops the batch: runs not started are cancelled, the
+    local workers are stopped (each removes its partial folder, so nothing half-done is
+    published), and :class:`BatchInterrupted` carries the rows of the runs that completed.
+    """
     own = executor is None
     ex = local_executor(jobs) if own else executor
     results: dict[int, RunResult] = {}
+    futures: dict[Future, int] = {}
+    bar = None
+    previous_term = _raise_on_sigterm()
+    # the local pool gets a run only when a worker is free: a process pool queues one call
+    # beyond its workers, which would start after a Ctrl-C; another executor gets them all
+    window = max(1, jobs) if own else len(specs)
+    waiting = list(range(len(specs)))
     try:
-        futures: dict[Future, int] = {ex.submit(execute_run, spec): i for i, spec in enumerate(specs)}
-        bar = None
         if progress:
             from tqdm import tqdm
             bar = tqdm(total=len(specs), unit="run", desc="runs", dynamic_ncols=True)
-        for fut in as_completed(futures):
+        running: set[Future] = set()
+        while waiting or running:
+            while waiting and len(running) < window:
+                i = waiting.pop(0)
+                fut = ex.submit(execute_run, specs[i])
+                futures[fut] = i
+                running.add(fut)
+            fut = next(as_completed(running))
+            running.discard(fut)
             i = futures[fut]
             try:
                 res = fut.result()
@@ -94,12 +154,53 @@ def run_batch(specs: Sequence[RunSpec], jobs: int = 1, executor: Executor | None
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix_str(f"{res.name}: {'ok' if res.ok else 'FAILED'}")
+    except KeyboardInterrupt:
+        for fut in futures:
+            fut.cancel()
+        if own:
+            # a terminal's Ctrl-C reached the workers too: let them clean up on their own first
+            with contextlib.suppress(KeyboardInterrupt):
+                wait([f for f in futures if not f.done()], timeout=STOP_GRACE_S)
+            stop_workers(ex)
+        for fut, i in futures.items():     # runs that finished while we were stopping count
+            if i not in results and fut.done() and not fut.cancelled() and fut.exception() is None:
+                results[i] = fut.result()
+        rows = [results.get(i) or RunResult(run_name(spec.config), False, None, "interrupted", 0.0)
+                for i, spec in enumerate(specs)]
+        raise BatchInterrupted(rows) from None
+    finally:
         if bar is not None:
             bar.close()
-    finally:
+        if previous_term is not None:
+            signal.signal(signal.SIGTERM, previous_term)
         if own:
             ex.shutdown(wait=True, cancel_futures=True)
     return [results[i] for i in range(len(specs))]
+
+
+def _raise_on_sigterm():
+    """SIGTERM to the batch process stops the batch as Ctrl-C does; returns the old handler
+    (None when not in the main thread, where nothing is changed)."""
+    import threading
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def interrupted(signum, frame):
+        raise RunInterrupted("signal SIGTERM")
+
+    return signal.signal(signal.SIGTERM, interrupted)
+
+
+def stop_workers(ex: Executor) -> None:
+    """SIGTERM a process pool's worker processes (:func:`local_executor`); each run then removes its
+    partial folder (:func:`controller.runner.execute_run`). Other executors are left alone."""
+    processes = getattr(ex, "_processes", None) or {}   # ProcessPoolExecutor's own (3.11-3.13)
+    for proc in list(processes.values()):
+        if proc.is_alive():
+            with contextlib.suppress(OSError):
+                proc.terminate()
+    for proc in list(processes.values()):
+        proc.join(timeout=30)
 
 
 def format_summary(results: Sequence[RunResult]) -> str:

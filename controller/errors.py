@@ -25,3 +25,9 @@ class OutputError(ControllerError):
 
 class SimulationError(ControllerError):
     """SUMO failed while loading or running the simulation."""
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """A run or batch was stopped by SIGINT (Ctrl-C) or SIGTERM; no results were published for it.
+
+    A KeyboardInterrupt, so that everything that cleans up on one cleans up on SIGTERM too."""

@@ -15,7 +15,9 @@ import logging
 import math
 import os
 import shutil
+import signal
 import sys
+import threading
 import time
 import uuid
 import xml.etree.ElementTree as ET
@@ -25,11 +27,11 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from .config import RunConfig
-from .errors import ControllerError, InputError, OutputError, SimulationError
+from .errors import ControllerError, InputError, OutputError, RunInterrupted, SimulationError
 from .methods import create_method
 
 __all__ = ["RunSpec", "RunResult", "PreparedScenario", "run_name", "execute_run", "run_one",
-           "prepare_scenario", "validate_demand", "read_net_summary", "sumo_binary"]
+           "prepare_scenario", "check_scenario", "validate_demand", "read_net_summary", "sumo_binary"]
 
 log = logging.getLogger(__name__)
 
@@ -98,6 +100,9 @@ def read_net_summary(net_file: Path) -> tuple[set[str], list[str]]:
                 el.clear()
     except FileNotFoundError:
         raise InputError(f"{net_file}: no such network file (field 'net-file')") from None
+    except OSError as exc:            # a folder, no permission
+        raise InputError(f"{net_file}: cannot read the network file ({exc.strerror or exc}) "
+                         f"(field 'net-file')") from None
     except ET.ParseError as exc:
         raise InputError(f"{net_file}: malformed XML ({exc})") from None
     return edges, tls
@@ -253,8 +258,21 @@ def resolve_scenario_path(name_or_path: str) -> Path:
         raise InputError(str(exc)) from None
 
 
-def prepare_scenario(config: RunConfig, work_dir: Path) -> PreparedScenario:
-    """Resolve the scenario, its zones (derived into ``work_dir`` when the cfg has none) and the demand."""
+@dataclass(frozen=True)
+class _ScenarioFiles:
+    cfg: Path
+    net: Path
+    edges: frozenset[str]
+    additionals: tuple[Path, ...]
+    layout: Any
+    """The scenario's own ZoneLayout, or None when the zones are to be derived for ``tls``."""
+    zones_json: Path | None
+    tls: str
+
+
+def _scenario_files(config: RunConfig) -> _ScenarioFiles:
+    """The checks of a scenario that every run of a batch shares: the cfg, its net-file and
+    additional files, the traffic light, the zones. Raises :class:`InputError`; writes nothing."""
     cfg = resolve_scenario_path(config.scenario)
     values = _cfg_values(cfg)
     if "net-file" not in values:
@@ -270,26 +288,42 @@ def prepare_scenario(config: RunConfig, work_dir: Path) -> PreparedScenario:
             raise InputError(f"{cfg}: additional file {add} does not exist (field 'additional-files')")
 
     from .snapshot import ZoneLayout
-    layout: ZoneLayout | None = None
-    zones_json: Path | None = None
     for add in additionals:
         if add.name.endswith(".add.xml"):
             candidate = add.with_name(add.name[: -len(".add.xml")] + ".json")
             if candidate.is_file():
                 lay = ZoneLayout.from_json(candidate)
                 if config.tls_id is None or lay.tls_id == config.tls_id:
-                    layout, zones_json = lay, candidate
-                    break
+                    return _ScenarioFiles(cfg, net, frozenset(edges), tuple(additionals), lay,
+                                          candidate, lay.tls_id)
+    if config.tls_id is not None:
+        tls = config.tls_id
+    elif len(tls_ids) == 1:
+        tls = tls_ids[0]
+    elif not tls_ids:
+        raise InputError(f"{net}: the network has no traffic light (field 'tls')")
+    else:
+        raise InputError(f"{net}: the network has {len(tls_ids)} traffic lights "
+                         f"({', '.join(tls_ids)}); choose one with --tls (field 'tls')")
+    return _ScenarioFiles(cfg, net, frozenset(edges), tuple(additionals), None, None, tls)
+
+
+def check_scenario(config: RunConfig) -> None:
+    """Check what every run of a batch on this scenario shares, before any run starts (a batch
+    refuses a bad scenario once, with exit status 2, instead of failing each run). Raises
+    :class:`InputError` naming the file and the field; writes nothing."""
+    _scenario_files(config)
+
+
+def prepare_scenario(config: RunConfig, work_dir: Path) -> PreparedScenario:
+    """Resolve the scenario, its zones (derived into ``work_dir`` when the cfg has none) and the demand."""
+    files = _scenario_files(config)
+    cfg, net, edges = files.cfg, files.net, files.edges
+    additionals = list(files.additionals)
+    layout, zones_json = files.layout, files.zones_json
     if layout is None:
-        if config.tls_id is not None:
-            tls = config.tls_id
-        elif len(tls_ids) == 1:
-            tls = tls_ids[0]
-        elif not tls_ids:
-            raise InputError(f"{net}: the network has no traffic light (field 'tls')")
-        else:
-            raise InputError(f"{net}: the network has {len(tls_ids)} traffic lights "
-                             f"({', '.join(tls_ids)}); choose one with --tls (field 'tls')")
+        from .snapshot import ZoneLayout
+        tls = files.tls
         from sumo_scenarios import ScenarioError
         from sumo_scenarios.zones import derive_zones, write_zones
         try:
@@ -345,14 +379,25 @@ def sumo_command(config: RunConfig, prep: PreparedScenario, work_dir: Path) -> l
 # --- running ---------------------------------------------------------------------------------
 
 def _sumo_error_line(work_dir: Path, exc: BaseException) -> str:
-    log_file = work_dir / "sumo.log"
-    try:
-        lines = [ln.strip() for ln in log_file.read_text(encoding="utf-8", errors="replace").splitlines()]
-        errors = [ln for ln in lines if ln.startswith("Error")]
-        if errors:
-            return errors[0]
-    except OSError:
-        pass
+    """SUMO's own first error, as one line, with the file and line SUMO names after it.
+
+    libsumo reports only "Process Error" (or similar) in its exception; SUMO's message goes to
+    the ``--log`` file or, in a batch worker, to the console log (``sumo.console.log``)."""
+    for name in ("sumo.log", "sumo.console.log"):
+        try:
+            text = (work_dir / name).read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            continue
+        lines = text.splitlines()
+        for k, line in enumerate(lines):
+            if line.startswith("Error"):
+                parts = [line.strip()]
+                for follow in lines[k + 1:k + 3]:     # " In file '...'", " At line/column 4/122."
+                    if follow.startswith(" ") and follow.strip():
+                        parts.append(follow.strip().rstrip("."))
+                    else:
+                        break
+                return " ".join(parts)
     return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
 
 
@@ -389,8 +434,8 @@ def _simulate(config: RunConfig, prep: PreparedScenario, cmd: list[str], work_di
     try:
         sim.start(cmd)
     except Exception as exc:  # libsumo.TraCIException / FatalTraCIError, traci.FatalTraCIError
-        raise SimulationError(f"{prep.sumocfg}: SUMO failed to start: {_sumo_error_line(work_dir, exc)}"
-                              ) from None
+        raise SimulationError(f"{prep.sumocfg} (demand {Path(config.demand).name}): SUMO failed to "
+                              f"start: {_sumo_error_line(work_dir, exc)}") from None
     try:
         listener = ControllerListener(
             sim, ZoneLayout_from(prep), method if method is not None else config.method, config.params,
@@ -544,12 +589,40 @@ def _finalize(work_dir: Path, final: Path, overwrite: bool) -> None:
         os.replace(work_dir, final)
 
 
+@contextlib.contextmanager
+def _interrupts_once() -> Iterator[None]:
+    """SIGINT or SIGTERM raises :class:`RunInterrupted` once; later ones are ignored, so that the
+    run's clean-up (removing its partial folder) is not itself interrupted, e.g. by the batch's
+    SIGTERM after a Ctrl-C. Only in the main thread of the process; elsewhere (e.g. a dask
+    worker's thread) nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    raised: list[int] = []
+
+    def interrupted(signum, frame):
+        if raised:
+            return
+        raised.append(signum)
+        raise RunInterrupted(f"signal {signal.Signals(signum).name}")
+
+    previous = {sig: signal.signal(sig, interrupted) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def execute_run(spec: RunSpec) -> RunResult:
-    """Batch task: run ``spec`` and report; never raises (errors go into :attr:`RunResult.error`)."""
+    """Batch task: run ``spec`` and report; never raises (errors go into :attr:`RunResult.error`)
+    except when interrupted (SIGINT or SIGTERM: :class:`RunInterrupted`), after removing the
+    run's partial folder."""
     name = run_name(spec.config)
     t0 = time.perf_counter()
     try:
-        folder = run_one(spec)
+        with _interrupts_once():
+            folder = run_one(spec)
     except ControllerError as exc:
         return RunResult(name, False, None, str(exc), time.perf_counter() - t0)
     except Exception as exc:  # an unexpected bug: still one line, with the type

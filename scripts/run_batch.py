@@ -9,7 +9,9 @@
 One process per run, --jobs at a time on this machine (--executor local, the default), or on the workers
 of a running dask scheduler (--executor dask --scheduler ADDRESS; needs pip install .[dask]); each
 completed run writes DIR/<demand>__<method>__seed<S>/ (see docs/outputs.md) on this machine either way.
-Exit status: 0 all runs completed, 1 some run failed, 2 bad options/input.
+Exit status: 0 all runs completed, 1 some run failed (a bad demand file fails its own run; the
+others go on), 2 bad options or a bad scenario (checked once, before any run), 130 interrupted
+(Ctrl-C or SIGTERM: the completed runs are kept, the others leave no folder).
 """
 
 from __future__ import annotations
@@ -61,11 +63,14 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
-    from controller.batch import build_specs, check_output_dir, format_summary, run_batch
+    from controller.batch import BatchInterrupted, build_specs, check_output_dir, format_summary, run_batch
     from controller.config import config_from_mapping, load_config_file, parse_param_overrides
     from controller.errors import ConfigError, ControllerError
-    from controller.runner import resolve_scenario_path, run_name
+    from controller.runner import check_scenario, resolve_scenario_path, run_name
 
+    out = Path(args.out).expanduser()
+    out_existed = out.exists()
+    executor = None
     try:
         resolve_scenario_path(args.scenario)
         values = load_config_file(args.config) if args.config else {}
@@ -91,32 +96,57 @@ def main(argv: list[str] | None = None) -> int:
         specs = build_specs(base, args.demand, args.out, overwrite=args.overwrite, command=command)
         if args.jobs < 1:
             raise ControllerError(f"--jobs: must be >= 1, got {args.jobs}")
-        check_output_dir(args.out, [run_name(s.config) for s in specs], args.overwrite)
-        executor = _dask_executor(args, specs) if args.executor == "dask" else None
-        if executor is None and (args.scheduler is not None or args.max_input_mb is not None):
+        if args.executor != "dask" and (args.scheduler is not None or args.max_input_mb is not None):
             raise ConfigError("--scheduler/--max-input-mb: only with --executor dask")
+        if args.executor == "dask" and not args.scheduler:
+            raise ConfigError("--scheduler: --executor dask needs the address of a running dask "
+                              "scheduler (e.g. tcp://host:8786)")
+        # what every run shares (scenario, network, traffic light, zones) is checked once here:
+        # a bad scenario is bad input (exit 2); a bad demand file fails its own run only
+        check_scenario(base)
+        check_output_dir(args.out, [run_name(s.config) for s in specs], args.overwrite)
+        if args.executor == "dask":
+            executor = _dask_executor(args, specs)
     except ControllerError as exc:
+        _remove_if_created(out, out_existed)
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    if executor is None:
-        results = run_batch(specs, jobs=args.jobs, progress=not args.no_progress)
-    else:
-        link = executor.dashboard_link
-        if link:
-            print(f"dask dashboard: {link}", file=sys.stderr)
-        with executor:
-            results = run_batch(specs, executor=executor, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        _remove_if_created(out, out_existed)
+        print("interrupted: no run was started", file=sys.stderr)
+        return 130
+    try:
+        if executor is None:
+            results = run_batch(specs, jobs=args.jobs, progress=not args.no_progress)
+        else:
+            link = executor.dashboard_link
+            if link:
+                print(f"dask dashboard: {link}", file=sys.stderr)
+            with executor:
+                results = run_batch(specs, executor=executor, progress=not args.no_progress)
+    except BatchInterrupted as stop:
+        print(format_summary(stop.results))
+        done = sum(r.ok for r in stop.results)
+        print(f"interrupted: {done} of {len(specs)} runs completed and were kept; the others left "
+              f"no folder", file=sys.stderr)
+        return 130
     print(format_summary(results))
     return 0 if all(r.ok for r in results) else 1
+
+
+def _remove_if_created(out: Path, existed: bool) -> None:
+    """Remove the output folder again if this invocation created it and nothing is in it."""
+    if not existed and out.is_dir():
+        try:
+            out.rmdir()
+        except OSError:
+            pass
 
 
 def _dask_executor(args: argparse.Namespace, specs: list):
     """A connected :class:`controller.distributed.DaskRunExecutor` with every run's inputs packed."""
     from controller.distributed import DEFAULT_MAX_INPUT_MB, DaskRunExecutor
-    from controller.errors import ConfigError, ControllerError
-    if not args.scheduler:
-        raise ConfigError("--scheduler: --executor dask needs the address of a running dask scheduler "
-                          "(e.g. tcp://host:8786)")
+    from controller.errors import ControllerError
     if args.jobs != 1:
         logging.getLogger("run_batch").info("--jobs is ignored with --executor dask: the workers' threads "
                                             "set how many runs go at a time")
