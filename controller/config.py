@@ -20,12 +20,20 @@ from cloud_coordinator.params import ParameterError, Params
 from .errors import ConfigError
 
 __all__ = ["RunConfig", "load_config_file", "config_from_mapping", "parse_param_overrides",
-           "DEFAULT_STEP_LENGTH_S", "PAPER_STEP_LENGTH_S"]
+           "DEFAULT_STEP_LENGTH_S", "PAPER_STEP_LENGTH_S", "MIN_STEP_LENGTH_S", "MAX_SEED", "MAX_END_S"]
 
 #: Default SUMO step [s]: explicit Euler on BLOV is unstable at the paper's 0.5 s (see model-notes).
 DEFAULT_STEP_LENGTH_S = 0.1
 #: The paper's Table 1 step [s], available as an option.
 PAPER_STEP_LENGTH_S = 0.5
+
+#: SUMO's smallest step length [s] ("the minimum step-length is 0.001"): its clock counts milliseconds.
+MIN_STEP_LENGTH_S = 0.001
+#: Largest ``--seed`` SUMO accepts (a 32-bit signed int option).
+MAX_SEED = 2**31 - 1
+#: Largest end time [s] accepted here. SUMO's time is int64 milliseconds (max ~9.223e15 s) and it already
+#: refuses ``--end 9.223372036854775e15`` ("exceeds the time value range"); 9e15 s leaves a margin.
+MAX_END_S = 9e15
 
 #: Keys a configuration file may not set (they come from the command line).
 _CLI_ONLY = ("scenario", "demand")
@@ -89,16 +97,22 @@ class RunConfig:
         for name in ("scenario", "demand", "method"):
             if not isinstance(getattr(self, name), str) or not getattr(self, name):
                 raise bad(name, "expected a non-empty string")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
-            raise bad("seed", "expected an integer >= 0")
+        if (not isinstance(self.seed, int) or isinstance(self.seed, bool)
+                or not 0 <= self.seed <= MAX_SEED):
+            raise bad("seed", f"expected an integer in [0, {MAX_SEED}] (SUMO's --seed is a 32-bit int)")
         for name in ("step_length_s", "neighbour_range_m", "override_tol_mps", "idle_speed_mps",
                      "cz_length_m", "oz_length_m"):
             value = getattr(self, name)
             if not _is_number(value) or not math.isfinite(value) or value <= 0:
                 raise bad(name, "expected a finite number > 0")
+        if self.step_length_s < MIN_STEP_LENGTH_S:
+            raise bad("step_length_s",
+                      f"expected at least {MIN_STEP_LENGTH_S:g} s (SUMO's minimum step length)")
         if self.end_s is not None and (not _is_number(self.end_s) or not math.isfinite(self.end_s)
                                        or self.end_s <= 0):
             raise bad("end_s", "expected a finite number > 0 or null")
+        if self.end_s is not None and self.end_s > MAX_END_S:
+            raise bad("end_s", f"expected at most {MAX_END_S:g} s (SUMO's time range: int64 milliseconds)")
         if self.mpr is not None and (not _is_number(self.mpr) or not 0.0 <= self.mpr <= 1.0):
             raise bad("mpr", "expected a number in [0, 1] or null")
         for name in ("fcd", "blov", "use_traci", "gui"):
@@ -221,7 +235,7 @@ def parse_param_overrides(items: list[str] | tuple[str, ...], base: Params,
         if not sep:
             raise ConfigError(f"{source}: expected KEY=VALUE, got {item!r}")
         if key not in known:
-            raise ConfigError(f"{source}: unknown parameter key {key!r}")
+            _unknown_param(key, source)
         try:
             changes[key] = float(raw)
         except ValueError:
@@ -230,3 +244,13 @@ def parse_param_overrides(items: list[str] | tuple[str, ...], base: Params,
         return base.replace(**changes)
     except ParameterError as exc:
         raise ConfigError(f"{source}: {exc}") from None
+
+
+def _unknown_param(key: str, source: str) -> None:
+    """Raise the error :meth:`Params.from_mapping` gives for an unknown key (with its hint, e.g. where
+    ``cz_length_m``/``dt_s`` are set instead), as a :class:`ConfigError` naming ``source``."""
+    try:
+        Params.from_mapping({key: None}, source=source)
+    except ParameterError as exc:
+        raise ConfigError(_with_source(str(exc), source)) from None
+    raise ConfigError(f"{source}: unknown parameter key {key!r}")  # pragma: no cover (refused above)

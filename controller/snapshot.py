@@ -150,15 +150,41 @@ class ZoneLayout:
             raise InputError(f"{path}: cannot read zones file ({exc.strerror or exc})") from None
         except ValueError as exc:
             raise InputError(f"{path}: malformed zones file: {exc}") from None
-        try:
-            zones = tuple(
-                ZoneSpec(z["lane"], z.get("approach_edge", ""), z.get("oz_detector"), z["cz_detector"],
-                         tuple(z.get("oz_lanes") or ()), tuple(z.get("cz_lanes") or (z["lane"],)))
-                for z in data["zones"])
-            return cls(str(data["tls_id"]), zones, float(data.get("cz_length_m", 300.0)),
-                       float(data.get("oz_length_m", 500.0)), str(path))
-        except (KeyError, TypeError) as exc:
-            raise InputError(f"{path}: zones file lacks field {exc}") from None
+        if not isinstance(data, dict):
+            raise InputError(f"{path}: the zones file must hold an object at the top level")
+        tls_id = _zones_field(path, data, "tls_id", _is_id, "must be a non-empty string")
+        raw_zones = _zones_field(path, data, "zones", lambda v: isinstance(v, list)
+                                 and all(isinstance(z, dict) for z in v), "must be a list of objects")
+        lengths = []
+        for name, default in (("cz_length_m", 300.0), ("oz_length_m", 500.0)):
+            value = data.get(name, default)
+            if not _is_length(value):
+                raise InputError(f"{path}: field {name!r} must be a finite number >= 0, got {_shown(value)}")
+            lengths.append(float(value))
+        zones = []
+        for k, z in enumerate(raw_zones):
+            where = f"zones[{k}]"
+            lane = _zones_field(path, z, "lane", _is_id, "must be a non-empty string", where)
+            cz_detector = _zones_field(path, z, "cz_detector", _is_id, "must be a non-empty string", where)
+            approach_edge = z.get("approach_edge") or ""
+            if not isinstance(approach_edge, str):
+                raise InputError(f"{path}: field '{where}.approach_edge' must be a string, "
+                                 f"got {_shown(approach_edge)}")
+            oz_detector = z.get("oz_detector")
+            if oz_detector is not None and not _is_id(oz_detector):
+                raise InputError(f"{path}: field '{where}.oz_detector' must be a non-empty string or null, "
+                                 f"got {_shown(oz_detector)}")
+            lane_lists = []
+            for name in ("oz_lanes", "cz_lanes"):
+                value = z.get(name)
+                if value is not None and not (isinstance(value, list) and all(_is_id(v) for v in value)):
+                    raise InputError(f"{path}: field '{where}.{name}' must be a list of lane ids, "
+                                     f"got {_shown(value)}")
+                lane_lists.append(tuple(value or ()))
+            oz_lanes, cz_lanes = lane_lists
+            zones.append(ZoneSpec(lane, approach_edge, oz_detector, cz_detector, oz_lanes,
+                                  cz_lanes or (lane,)))
+        return cls(tls_id, tuple(zones), lengths[0], lengths[1], str(path))
 
     def detectors(self) -> Iterable[tuple[str, str, str]]:
         """(detector id, zone, approach lane) for every detector."""
@@ -166,6 +192,32 @@ class ZoneLayout:
             if z.oz_detector:
                 yield z.oz_detector, OZ, z.lane
             yield z.cz_detector, CZ, z.lane
+
+
+def _is_id(value: Any) -> bool:
+    return isinstance(value, str) and bool(value)
+
+
+def _is_length(value: Any) -> bool:
+    return (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            and value >= 0)
+
+
+def _zones_field(path: Path, data: Mapping[str, Any], name: str, ok: Any, why: str, where: str = "") -> Any:
+    """``data[name]`` of a zones file, or :class:`InputError` naming the file and the field."""
+    label = f"{where}.{name}" if where else name
+    if name not in data:
+        raise InputError(f"{path}: zones file lacks field {label!r}")
+    value = data[name]
+    if not ok(value):
+        raise InputError(f"{path}: field {label!r} {why}, got {_shown(value)}")
+    return value
+
+
+def _shown(value: Any) -> str:
+    """A short one-line ``repr`` for error messages."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _is_libsumo(sim: Any) -> bool:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import re
 import shutil
@@ -84,12 +85,28 @@ class BuildOptions:
         def bad(field_name: str, why: str) -> ScenarioError:
             return ScenarioError(f"{source}: field '{field_name}' {why}")
 
-        if not re.fullmatch(r"[A-Za-z0-9_.-]+", self.name):
+        if not isinstance(self.name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", self.name):
             raise bad("name", f"must be a plain file stem, got {self.name!r}")
+        for f in fields(self):           # every numeric option: a finite number (integer where it counts)
+            if f.name == "name":
+                continue
+            value = getattr(self, f.name)
+            if f.name in _DURATION_PAIRS:
+                if (not isinstance(value, (tuple, list)) or len(value) != 2
+                        or not all(_is_finite_number(v) for v in value)):
+                    raise bad(f.name, f"must be two finite durations (NS, EW), got {value!r}")
+            elif f.name in _INT_OPTIONS:
+                if not isinstance(value, int) or isinstance(value, bool):
+                    raise bad(f.name, f"must be an integer, got {value!r}")
+            elif not _is_finite_number(value):
+                raise bad(f.name, f"must be a finite number, got {value!r}")
         for name in ("approach_length_m", "speed_limit_mps", "cz_length_m", "oz_length_m", "step_length_s",
                      "flow_veh_per_hour", "flow_end_s"):
             if not getattr(self, name) > 0:
                 raise bad(name, f"must be > 0, got {getattr(self, name)!r}")
+        if self.step_length_s < _MIN_STEP_LENGTH_S:
+            raise bad("step_length_s", f"must be >= {_MIN_STEP_LENGTH_S:g} s (SUMO's minimum step length), "
+                                       f"got {self.step_length_s!r}")
         if self.lanes_per_approach < 1:
             raise bad("lanes_per_approach", "must be >= 1")
         for name in ("green_s", "yellow_s", "red_s"):
@@ -124,14 +141,30 @@ class BuildOptions:
             data = json.loads(path.read_text(encoding="utf-8"))
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise ScenarioError(f"{path}: malformed JSON ({exc})") from None
+        if not isinstance(data, dict):
+            raise ScenarioError(f"{path}: the options file must hold an object at the top level")
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ScenarioError(f"{path}: unknown field '{unknown[0]}'")
         for key in ("green_s", "yellow_s", "red_s"):
             if key in data:
-                data[key] = tuple(float(v) for v in data[key])
+                try:
+                    data[key] = tuple(float(v) for v in data[key])
+                except (TypeError, ValueError):
+                    raise ScenarioError(f"{path}: field '{key}' must be two durations (NS, EW), "
+                                        f"got {data[key]!r}") from None
         return cls(**data)
+
+
+_DURATION_PAIRS = ("green_s", "yellow_s", "red_s")
+_INT_OPTIONS = ("lanes_per_approach", "platoon_size", "platoon_cycles", "seed")
+#: SUMO refuses a smaller --step-length ("the minimum step-length is 0.001").
+_MIN_STEP_LENGTH_S = 0.001
+
+
+def _is_finite_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _approach_edges(approach: str) -> tuple[str, str]:
