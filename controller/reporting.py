@@ -12,6 +12,10 @@ non-hidden sub-folders are run folders (one level only; hidden ``.partial`` fold
 folder must hold ``metrics.json`` and ``vehicles.csv``; ``fcd.xml`` and ``zones.json`` are optional (only
 the time-space plot needs them). Demand, method and seed come from ``metrics.json`` (``run``, ``method``,
 ``seed``), falling back to the folder name. Two inputs with the same (demand, method, seed) are an error.
+Every row of ``vehicles.csv`` must have as many cells as its header (a file cut mid-row is an error naming
+the line), and their number must equal ``metrics.json``'s ``vehicles`` when that is given. A field of
+``metrics.json`` the report reads (:data:`METRICS_FIELD_TYPES`) that is present but of the wrong type is an
+error naming the file and the field; a missing or null one is shown as "–".
 
 Per-run values (one number per run, computed from ``vehicles.csv``)
 --------------------------------------------------------------------
@@ -73,7 +77,8 @@ at ``x = 0``. On the approach lane ``x = pos - stop line``; elsewhere (junction,
 ``x`` is continued by integrating the fcd speed (trapezoid rule). Window: ``--window T0 T1``, or
 ``--cycle K`` = ``[offset + K*C, offset + (K+1)*C]`` of the static program, or the whole run. The seed is
 ``--seed``, else the lowest seed with ``fcd.xml`` for every method, else per method its lowest such
-seed. Without fcd the plot is skipped with a note.
+seed. Without fcd the plot is skipped with a note. A ``--seed`` that no run has, and a ``--cycle`` that
+starts at or after the end of the simulated time of the runs drawn, are errors.
 
 Controller statistics
 ---------------------
@@ -85,7 +90,9 @@ Output safety
 -------------
 The report is written into a hidden temporary sibling folder and renamed into place. An existing
 ``REPORT_DIR`` is used only if empty; one that holds a report (``report.md``) is replaced only with
-``overwrite=True`` and only if it holds nothing but report files; anything else is refused.
+``overwrite=True`` and only if it holds nothing but that report's own files (:func:`report_outputs`: the
+fixed :data:`REPORT_FILES` and the plots its ``report.md`` shows, under the names the report gives its
+plots); any other file, a PNG included, is refused.
 """
 
 from __future__ import annotations
@@ -109,7 +116,8 @@ from .errors import ControllerError
 
 __all__ = ["ReportError", "ReportOptions", "Run", "GreenPhase", "SignalProgram", "RUN_VALUES",
            "discover_run_folders", "load_run", "load_runs", "run_values", "green_phases", "aggregate_runs",
-           "read_trajectories", "write_report", "REPORT_FILES"]
+           "read_trajectories", "write_report", "REPORT_FILES", "REPORT_PNGS", "report_outputs",
+           "check_metrics_types", "METRICS_FIELD_TYPES"]
 
 log = logging.getLogger(__name__)
 
@@ -144,9 +152,14 @@ _NUMERIC_COLUMNS = ("depart_s", "arrival_s", "completed", "cz_entry_s", "cz_exit
                     "idle_time_s", "mean_headway_cz_m", "fuel_akcelik_cz_ml", "fuel_sumo_mg",
                     "route_length_m", "time_loss_s")
 
-#: files a report folder may hold (besides PNGs)
+#: files a report folder may hold besides its plots (see :func:`report_outputs`)
 REPORT_FILES = ("report.md", "report.html", "summary.csv", "summary_by_kind.csv", "runs.csv", "green_phases.csv",
                 "positions.csv")
+#: plots written under fixed names; per demand also ``passed_per_green__<demand>.png`` and
+#: ``trajectories__<demand>.png``
+REPORT_PNGS = ("fuel_per_vehicle.png", "cz_travel_time.png", "idle_time.png", "headway.png", "passed_per_green.png")
+_DEMAND_PNG = re.compile(r"^(passed_per_green|trajectories)__[A-Za-z0-9._+-]+\.png$")
+_MD_IMAGE = re.compile(r"\]\(([^()\s/\\]+\.png)\)")  # the target of a Markdown image
 
 _RUN_NAME = re.compile(r"^(?P<demand>.+)__(?P<method>.+)__seed(?P<seed>-?\d+)$")
 
@@ -195,8 +208,13 @@ class Run:
 
     @property
     def sim_end_s(self) -> float | None:
+        """``metrics.json`` ``sim_end_s``; None when missing or null, an error when of another type."""
         v = self.metrics.get("sim_end_s")
-        return float(v) if _finite(v) else None
+        if v is None:
+            return None
+        if not _finite(v):
+            raise ReportError(_wrong_type(self.folder / "metrics.json", "sim_end_s", "a number", v))
+        return float(v)
 
 
 @dataclass(frozen=True)
@@ -261,7 +279,15 @@ def read_vehicles_csv(path: Path) -> list[dict[str, Any]]:
             if missing:
                 raise ReportError(f"{path}: missing column {missing[0]!r}")
             rows = []
-            for line, raw in enumerate(reader, start=2):
+            for raw in reader:
+                line = reader.line_num
+                if None in raw:  # DictReader's restkey: more cells than header columns
+                    raise ReportError(f"{path}: line {line}: {len(header) + len(raw[None])} cells, the header "
+                                      f"has {len(header)} columns (malformed row)")
+                if any(v is None for v in raw.values()):  # restval: fewer cells (e.g. a file cut mid-row)
+                    n = sum(v is not None for v in raw.values())
+                    raise ReportError(f"{path}: line {line}: {n} cells, the header has {len(header)} columns "
+                                      f"(truncated or malformed row)")
                 row: dict[str, Any] = dict(raw)
                 for col in _NUMERIC_COLUMNS:
                     if col in row:
@@ -284,6 +310,57 @@ def _read_json(path: Path, what: str) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ReportError(f"{path}: malformed {what} (expected a JSON object)")
     return data
+
+
+#: metrics.json fields the report reads, by expected type (a dotted name is a field of an object). A missing
+#: or null field is "not available" (shown as "–"); a present field of another type is an error.
+METRICS_FIELD_TYPES: tuple[tuple[str, str], ...] = (
+    ("run", "string"), ("demand", "string"), ("scenario", "string"), ("tls_id", "string"),
+    ("sim_end_s", "number"), ("vehicles", "count"),
+    ("safety.collisions", "count"), ("safety.teleports", "count"), ("safety.emergency_braking", "count"),
+    ("by_approach", "object"), ("safety", "object"), ("method_metrics", "object"), ("control", "object"),
+    ("control.commands", "object of numbers"), ("control.overrides", "object of numbers"), ("config", "object"),
+)
+
+
+def _is_count(v: Any) -> bool:
+    return _finite(v) and v >= 0 and float(v).is_integer()
+
+
+_TYPE_CHECKS = {
+    "string": (lambda v: isinstance(v, str), "a string"),
+    "number": (lambda v: _finite(v), "a number"),
+    "count": (_is_count, "a count (an integer >= 0)"),
+    "object": (lambda v: isinstance(v, dict), "an object"),
+    "object of numbers": (lambda v: isinstance(v, dict) and all(_finite(x) for x in v.values()),
+                          "an object of numbers"),
+}
+
+
+def _wrong_type(mpath: Path, field: str, expected: str, value: Any) -> str:
+    text = repr(value)
+    if len(text) > 40:
+        text = text[:37] + "..."
+    return (f"{mpath}: malformed metrics.json (field {field!r} must be {expected}, got "
+            f"{type(value).__name__} {text})")
+
+
+def check_metrics_types(metrics: Mapping[str, Any], mpath: Path) -> None:
+    """Raise :class:`ReportError` naming ``mpath`` and the field for a present, non-null field of
+    :data:`METRICS_FIELD_TYPES` that has the wrong type."""
+    for field, kind in METRICS_FIELD_TYPES:
+        parent: Any = metrics
+        *path, last = field.split(".")
+        for part in path:
+            parent = parent.get(part) if isinstance(parent, dict) else None
+        if not isinstance(parent, dict):
+            continue
+        value = parent.get(last)
+        if value is None:
+            continue
+        ok, expected = _TYPE_CHECKS[kind]
+        if not ok(value):
+            raise ReportError(_wrong_type(mpath, field, expected, value))
 
 
 def load_run(folder: Path) -> Run:
@@ -314,11 +391,16 @@ def load_run(folder: Path) -> Run:
     for key in ("by_approach", "safety"):
         if key in metrics and not isinstance(metrics[key], dict):
             raise ReportError(f"{mpath}: malformed metrics.json (field {key!r} is not an object)")
+    check_metrics_types(metrics, mpath)
     zones = None
     zpath = folder / "zones.json"
     if zpath.is_file():
         zones = _read_json(zpath, "zones.json")
     vehicles = read_vehicles_csv(vpath)
+    expected = metrics.get("vehicles")
+    if expected is not None and int(expected) != len(vehicles):
+        raise ReportError(f"{vpath}: {len(vehicles)} vehicle rows, but {mpath} field 'vehicles' says "
+                          f"{int(expected)} (truncated or mismatched files)")
     name = str(metrics.get("run") or folder.name)
     return Run(folder, name, demand, method, seed, metrics, vehicles, zones)
 
@@ -570,11 +652,21 @@ def run_values(run: Run, phases: Sequence[GreenPhase] | None = None) -> dict[str
         phases = green_phases(run)[0]
     counts = [p.passed for p in phases]
     used = [c for c in counts if c > 0]
-    safety = run.metrics.get("safety") or {}
+    mfile = run.folder / "metrics.json"
+    safety = run.metrics.get("safety")
+    if safety is None:
+        safety = {}
+    elif not isinstance(safety, dict):
+        raise ReportError(f"{mfile}: malformed metrics.json (field 'safety' is not an object)")
 
     def safe(key: str) -> int | None:
+        """A count of ``safety``: None (shown "–") when missing or null, an error when not a count."""
         v = safety.get(key)
-        return int(v) if _finite(v) else None
+        if v is None:
+            return None
+        if not _is_count(v):
+            raise ReportError(_wrong_type(mfile, f"safety.{key}", "a count (an integer >= 0)", v))
+        return int(v)
 
     return {
         "cz_travel_time_s": _mean(r["cz_travel_time_s"] for r in passed),
@@ -1017,6 +1109,19 @@ def _plot_trajectories(out: Path, demand: str, panels: Sequence[tuple[Run, dict]
 
 # --- the report ------------------------------------------------------------------------------
 
+def report_outputs(out_dir: Path) -> set[str]:
+    """Names of the files the report in ``out_dir`` wrote: :data:`REPORT_FILES` and the plots its
+    ``report.md`` shows (only names :func:`write_report` gives its plots)."""
+    md = out_dir / "report.md"
+    try:
+        text = md.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ReportError(f"{md}: cannot read the existing report ({getattr(exc, 'strerror', None) or exc})"
+                          ) from None
+    pngs = {n for n in _MD_IMAGE.findall(text) if n in REPORT_PNGS or _DEMAND_PNG.match(n)}
+    return set(REPORT_FILES) | pngs
+
+
 def _prepare_out_dir(out_dir: Path, overwrite: bool) -> None:
     if out_dir.exists() and not out_dir.is_dir():
         raise ReportError(f"{out_dir}: exists and is not a folder")
@@ -1028,9 +1133,11 @@ def _prepare_out_dir(out_dir: Path, overwrite: bool) -> None:
             raise ReportError(f"{out_dir}: exists and is not empty (not a report folder); choose another --out")
         if not overwrite:
             raise ReportError(f"{out_dir}: already holds a report (use --overwrite)")
-        foreign = [n for n in entries if n not in REPORT_FILES and not n.endswith(".png")]
+        own = report_outputs(out_dir)
+        foreign = [n for n in entries if n not in own or not (out_dir / n).is_file() or (out_dir / n).is_symlink()]
         if foreign:
-            raise ReportError(f"{out_dir}: holds {foreign[0]!r}, which is not a report file; not replacing it")
+            raise ReportError(f"{out_dir}: holds {foreign[0]!r}, which is not a file of this report; not replacing "
+                              f"it (move it away or choose another --out)")
 
 
 def _finalize(tmp: Path, out_dir: Path) -> None:
@@ -1061,6 +1168,7 @@ def write_report(paths: Iterable[str | Path], out_dir: str | Path, options: Repo
         for run in runs:
             if run.fcd is not None and (options.seed is None or run.seed == options.seed):
                 _resolve_lane(run, options.approach)
+    _check_selectors(runs, options)
     try:
         out_dir.parent.mkdir(parents=True, exist_ok=True)
         tmp = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}-{uuid.uuid4().hex[:8]}"
@@ -1378,26 +1486,73 @@ def _resolve_lane(run: Run, approach: str | None) -> dict[str, Any] | None:
                       f"(known: {', '.join(str(z['lane']) for z in zones)})")
 
 
+def _trajectory_runs(runs: Sequence[Run], demand: str, seed_opt: int | None) -> tuple[list[Run], list[str]]:
+    """The runs of ``demand`` drawn in the time-space plot (at most one per method) and notes on the
+    methods left out."""
+    druns = [r for r in runs if r.demand == demand]
+    dmethods = sorted({r.method for r in druns}, key=_method_rank)
+    seed = seed_opt
+    if seed is None:  # prefer one seed for every method (same initial states, like the paper's Fig. 5)
+        common = set.intersection(*({r.seed for r in druns if r.method == m and r.fcd is not None}
+                                    for m in dmethods))
+        seed = min(common) if common else None
+    chosen: list[Run] = []
+    notes: list[str] = []
+    for method in dmethods:
+        cands = [r for r in druns if r.method == method and r.fcd is not None
+                 and (seed is None or r.seed == seed)]
+        if not cands:
+            if seed_opt is not None and not any(r.method == method and r.seed == seed_opt for r in druns):
+                notes.append(f"time-space plot, {demand}, {method}: no run with seed {seed_opt}")
+            else:
+                why = f"seed {seed_opt}" if seed_opt is not None else "any seed"
+                notes.append(f"time-space plot, {demand}, {method}: no fcd.xml for {why} (run with --fcd)")
+            continue
+        chosen.append(min(cands, key=lambda r: r.seed))
+    return chosen, notes
+
+
+def _cycles_available(prog: SignalProgram, end_s: float) -> int:
+    """Signal cycles K >= 0 that start before ``end_s`` (the last one may be cut short by the end)."""
+    return max(0, math.ceil((end_s - prog.offset_s) / prog.cycle_s - 1e-9))
+
+
+def _check_selectors(runs: Sequence[Run], options: ReportOptions) -> None:
+    """Refuse a ``--seed`` no run has and a ``--cycle`` that starts after the simulated time (before
+    anything is written)."""
+    if not options.trajectories:
+        return
+    if options.seed is not None:
+        seeds = sorted({r.seed for r in runs})
+        if options.seed not in seeds:
+            raise ReportError(f"--seed: no run has seed {options.seed} (seeds present: "
+                              f"{', '.join(str(s) for s in seeds)})")
+    if options.cycle is None or options.window is not None:
+        return
+    for demand in sorted({r.demand for r in runs}):
+        chosen, _notes = _trajectory_runs(runs, demand, options.seed)
+        if not chosen:  # nothing to draw (no fcd): the cycle must still exist in the runs
+            chosen = [r for r in runs if r.demand == demand and (options.seed is None or r.seed == options.seed)]
+        if not chosen:
+            continue
+        prog, _why = signal_program(chosen[0])
+        ends = [r.sim_end_s for r in chosen]
+        if prog is None or not prog.cycle_s > 0 or any(e is None for e in ends):
+            continue  # drawn as the whole run, with a note
+        end = max(e for e in ends if e is not None)
+        n = _cycles_available(prog, end)
+        if options.cycle >= n:
+            avail = {0: "none", 1: "only --cycle 0"}.get(n, f"--cycle 0 to {n - 1}")
+            raise ReportError(f"--cycle {options.cycle}: the {demand} run(s) simulate {end:g} s, which is {n} "
+                              f"signal cycle(s) of {prog.cycle_s:g} s ({avail})")
+
+
 def _trajectory_section(doc: _Doc, runs: list[Run], demands: list[str], out: Path, options: ReportOptions,
                         notes: list[str]) -> None:
     drawn = False
     for demand in demands:
-        druns = [r for r in runs if r.demand == demand]
-        dmethods = sorted({r.method for r in druns}, key=_method_rank)
-        seed = options.seed
-        if seed is None:  # prefer one seed for every method (same initial states, like the paper's Fig. 5)
-            common = set.intersection(*({r.seed for r in druns if r.method == m and r.fcd is not None}
-                                        for m in dmethods))
-            seed = min(common) if common else None
-        chosen: list[Run] = []
-        for method in dmethods:
-            cands = [r for r in druns if r.method == method and r.fcd is not None
-                     and (seed is None or r.seed == seed)]
-            if not cands:
-                why = f"seed {options.seed}" if options.seed is not None else "any seed"
-                notes.append(f"time-space plot, {demand}, {method}: no fcd.xml for {why} (run with --fcd)")
-                continue
-            chosen.append(min(cands, key=lambda r: r.seed))
+        chosen, why_not = _trajectory_runs(runs, demand, options.seed)
+        notes.extend(why_not)
         if not chosen:
             continue
         zone = _resolve_lane(chosen[0], options.approach)

@@ -25,16 +25,20 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="report.py", description=__doc__.split("\n\n")[0])
     p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folders or batch folders")
     p.add_argument("--out", required=True, metavar="REPORT_DIR", help="report folder (created)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing report in REPORT_DIR")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing report in REPORT_DIR (only if it holds nothing but that report's "
+                        "own files; any other file, a PNG included, is refused)")
     win = p.add_mutually_exclusive_group()
     win.add_argument("--cycle", type=int, default=None, metavar="K",
-                     help="time-space plot of signal cycle K (0 = first; default: the whole run)")
+                     help="time-space plot of signal cycle K (0 = first; default: the whole run); a cycle "
+                          "that starts after the simulated time is refused")
     win.add_argument("--window", type=float, nargs=2, default=None, metavar=("T0", "T1"),
                      help="time-space plot of the window T0..T1 [s]")
     p.add_argument("--approach", default=None, metavar="A",
                    help="approach lane (e.g. N2C_0) or edge (N2C) of the time-space plot (default: first zone)")
     p.add_argument("--seed", type=int, default=None,
-                   help="seed of the time-space plot (default: the lowest seed with fcd.xml for every method)")
+                   help="seed of the time-space plot (default: the lowest seed with fcd.xml for every method); "
+                        "a seed no run has is refused")
     p.add_argument("--no-html", action="store_true", help="do not write report.html")
     p.add_argument("--no-trajectories", action="store_true", help="skip the time-space plot (no fcd read)")
     p.add_argument("-v", "--verbose", action="store_true", help="log notes and progress")

@@ -313,3 +313,62 @@ def test_bad_options(batch, tmp_path):
                     "N2C_0")
     assert not (tmp_path / "r").exists()
     assert not list(tmp_path.glob(".*partial*"))
+
+
+# --- the audit's defects through the CLI, on synthetic run folders (no SUMO run) ---------------------------
+
+def test_cli_truncated_vehicles_and_count_mismatch(tmp_path):
+    from test_report_units import synthetic_run
+    run = synthetic_run(tmp_path / "b", n=4)
+    veh = run / "vehicles.csv"
+    good = veh.read_text()
+    veh.write_text(good[:-12])
+    _one_line_error(report_cli(str(tmp_path / "b"), "--out", str(tmp_path / "r")), f"{veh}: line 5:", "cells")
+    veh.write_text("".join(good.splitlines(keepends=True)[:-1]))
+    _one_line_error(report_cli(str(tmp_path / "b"), "--out", str(tmp_path / "r")), str(veh),
+                    str(run / "metrics.json"), "field 'vehicles' says 4")
+    assert not (tmp_path / "r").exists() and not list(tmp_path.glob(".*partial*"))
+
+
+def test_cli_wrong_type_metrics(tmp_path):
+    from test_report_units import synthetic_run
+    run = synthetic_run(tmp_path / "b", sim_end_s="abc")
+    _one_line_error(report_cli(str(tmp_path / "b"), "--out", str(tmp_path / "r")), str(run / "metrics.json"),
+                    "field 'sim_end_s'")
+    m = json.loads((run / "metrics.json").read_text())
+    m["sim_end_s"], m["safety"]["collisions"] = 30.0, "many"
+    (run / "metrics.json").write_text(json.dumps(m))
+    _one_line_error(report_cli(str(tmp_path / "b"), "--out", str(tmp_path / "r")), str(run / "metrics.json"),
+                    "field 'safety.collisions'")
+    assert not (tmp_path / "r").exists()
+
+
+def test_cli_nonsense_cycle_and_seed(tmp_path):
+    from test_report_units import synthetic_run
+    for s in (1, 3):
+        synthetic_run(tmp_path / "b", seed=s, end=30.0)
+    out = tmp_path / "r"
+    _one_line_error(report_cli(str(tmp_path / "b"), "--out", str(out), "--cycle", "99"), "--cycle 99",
+                    "1 signal cycle(s)")
+    _one_line_error(report_cli(str(tmp_path / "b"), "--out", str(out), "--seed", "7"), "--seed",
+                    "seeds present: 1, 3")
+    assert not out.exists() and not list(tmp_path.glob(".*partial*"))
+    res = report_cli(str(tmp_path / "b"), "--out", str(out), "--cycle", "0", "--seed", "3")
+    assert res.returncode == 0, res.stderr
+    assert "none: seed 3 (4 vehicles)" in (out / "report.md").read_text()
+
+
+def test_cli_overwrite_keeps_user_png(tmp_path):
+    from test_report_units import synthetic_run
+    synthetic_run(tmp_path / "b")
+    out = tmp_path / "r"
+    assert report_cli(str(tmp_path / "b"), "--out", str(out)).returncode == 0
+    before = sorted(p.name for p in out.iterdir())
+    (out / "my_figure.png").write_bytes(b"\x89PNG mine")
+    _one_line_error(report_cli(str(tmp_path / "b"), "--out", str(out), "--overwrite"), "'my_figure.png'")
+    assert (out / "my_figure.png").read_bytes() == b"\x89PNG mine"
+    assert sorted(p.name for p in out.iterdir()) == sorted(before + ["my_figure.png"])
+    (out / "my_figure.png").unlink()
+    res = report_cli(str(tmp_path / "b"), "--out", str(out), "--overwrite")
+    assert res.returncode == 0, res.stderr
+    assert sorted(p.name for p in out.iterdir()) == before
