@@ -133,24 +133,72 @@ class ExperimentSizes:
                    parts=("table2", "fig6"))
         return dataclasses.replace(base, **changes)
 
-    def validate(self) -> None:
-        if not self.seeds:
-            raise ConfigError("--seeds: give at least one seed")
-        for s in (*self.seeds, *self.fig6_seeds, *self.sens_seeds, self.cz_seed):
-            if not isinstance(s, int) or s < 0:
-                raise ConfigError(f"--seeds: seeds must be integers >= 0, got {s!r}")
+    def validate(self, source: str | Path | None = None) -> None:
+        """Check every field (type and range); a :class:`ConfigError` names the command-line option of
+        the field (``--cycles``), else the field, or with ``source`` that file and its key."""
+
+        def where(name: str) -> str:
+            if source is not None:
+                return f"{source}: field '{name}'"
+            return _OPTIONS.get(name, name)
+
+        def bad(name: str, what: str) -> ConfigError:
+            return ConfigError(f"{where(name)}: {what}, got {getattr(self, name)!r}")
+
+        def is_int(v: Any) -> bool:
+            return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+        def is_num(v: Any) -> bool:
+            return (isinstance(v, (int, float, np.integer, np.floating))
+                    and not isinstance(v, (bool, np.bool_)) and math.isfinite(float(v)))
+
+        def seq(name: str) -> tuple:
+            v = getattr(self, name)
+            if not isinstance(v, (tuple, list)) or not v:
+                raise bad(name, "must be a non-empty list")
+            return tuple(v)
+
+        if not isinstance(self.quick, bool):
+            raise bad("quick", "must be true or false")
+        if isinstance(self.seeds, (tuple, list)) and not self.seeds:
+            raise ConfigError(f"{where('seeds')}: give at least one seed")
+        for name in ("seeds", "fig6_seeds", "sens_seeds"):
+            if any(not is_int(s) or s < 0 for s in seq(name)):
+                raise bad(name, "seeds must be integers >= 0")
+        if not is_int(self.cz_seed) or self.cz_seed < 0:
+            raise bad("cz_seed", "seeds must be integers >= 0")
         for name in ("size", "fig6_size", "cz_size"):
-            if getattr(self, name) < 3:
-                raise ConfigError(f"{name}: a platoon needs >= 3 vehicles, got {getattr(self, name)}")
-        if any(s < 3 for s in self.sens_sizes):
-            raise ConfigError("sens_sizes: platoon sizes must be >= 3")
+            if not is_int(getattr(self, name)) or getattr(self, name) < 3:
+                raise bad(name, "a platoon needs >= 3 vehicles (an integer)")
+        if any(not is_int(s) or s < 3 for s in seq("sens_sizes")):
+            raise bad("sens_sizes", "platoon sizes must be integers >= 3")
+        for name in ("cycles", "fig6_cycles", "sens_cycles", "cz_cycles"):
+            if not is_int(getattr(self, name)) or getattr(self, name) < 1:
+                raise bad(name, "the number of platoons per run must be an integer >= 1")
+        if not is_num(self.mpr) or not 0.0 <= self.mpr <= 1.0:
+            raise bad("mpr", "must be a number in [0, 1]")
+        for name in ("platoon_spacing_s", "fig6_spacing_s", "time_budget_s"):
+            if not is_num(getattr(self, name)) or getattr(self, name) <= 0:
+                raise bad(name, "must be a finite number > 0")
+        for name in ("fig6_greens_s", "cz_lengths_m"):
+            if any(not is_num(x) or x <= 0 for x in seq(name)):
+                raise bad(name, "values must be finite numbers > 0")
+        if any(not is_num(x) or not 0.5 < x <= 1.0 for x in seq("sens_ps")):
+            raise bad("sens_ps", "values of p must be numbers in (0.5, 1]")
         if self.cz_size < 10 and not self.quick:
-            raise ConfigError("cz_size: Fig. 10 needs vehicles 3, 6, 9 (size >= 10)")
+            raise ConfigError(f"{where('cz_size')}: Fig. 10 needs vehicles 3, 6, 9 (size >= 10), "
+                              f"got {self.cz_size!r}")
+        if any(not isinstance(x, str) for x in seq("parts")):
+            raise bad("parts", "must be a list of part names")
         unknown = set(self.parts) - {"table2", "fig6", "sens", "fig10"}
         if unknown:
-            raise ConfigError(f"--parts: unknown part(s) {', '.join(sorted(unknown))}")
+            raise ConfigError(f"{where('parts')}: unknown part(s) {', '.join(sorted(unknown))}")
         if "table2" not in self.parts:
-            raise ConfigError("--parts: table2 is required (Tables 2-3, Figs. 5 and 7)")
+            raise ConfigError(f"{where('parts')}: table2 is required (Tables 2-3, Figs. 5 and 7)")
+
+
+#: command-line options of ``scripts/reproduce_paper.py`` that set a field of ExperimentSizes
+_OPTIONS = {"quick": "--quick", "seeds": "--seeds", "size": "--size", "cycles": "--cycles", "parts": "--parts"}
 
 
 # --------------------------------------------------------------------------------------------- jobs
@@ -1327,10 +1375,25 @@ def _fix_paths(root: Path, old: str, new: str) -> None:
 
 
 def _sizes_from_json(path: Path) -> ExperimentSizes:
-    data = json.loads(path.read_text(encoding="utf-8"))
-    kw = {f.name: (tuple(data[f.name]) if isinstance(data.get(f.name), list) else data[f.name])
-          for f in dataclasses.fields(ExperimentSizes) if f.name in data}
-    return ExperimentSizes(**kw)
+    """The run sizes recorded in ``experiment.json``; a :class:`ConfigError` names the file and the key."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not valid JSON (not UTF-8 text)") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the file ({exc.strerror or exc})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: must hold a JSON object of run sizes, got {type(data).__name__}")
+    names = {f.name for f in dataclasses.fields(ExperimentSizes)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"{path}: field '{unknown[0]}': unknown key")
+    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()}
+    sizes = ExperimentSizes(**kw)
+    sizes.validate(source=path)
+    return sizes
 
 
 def _write_outputs(work: Path, final: Path, sizes: ExperimentSizes, job_list: Sequence[Job],

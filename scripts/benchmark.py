@@ -42,7 +42,9 @@ Writes a JSON file (``--out``, default ./benchmark.json; an existing file is kep
 ``--overwrite``): ``{"schema", "created_utc", "config", "machine", "ocp": [...], "pso": [...],
 "growth": {...}, "sim": {...}, "batch": {...}}``. ``--quick`` (n = 2, 4; horizons 15, 25;
 one seed; PSO 2 s; fatrop for n = 2 only; growth n = 2, N = 25, 50) finishes in well under a minute. Exit status 0 on success,
-2 for bad options or an existing output file.
+2 for bad options (each named in a one-line error), an unusable ``--out`` (missing parent folder, a
+folder, an existing file without ``--overwrite``; all checked before any work) or a failed final
+write (the temporary file is removed).
 """
 
 from __future__ import annotations
@@ -102,19 +104,95 @@ def _parser() -> argparse.ArgumentParser:
 
 def _config(args: argparse.Namespace) -> dict:
     quick = args.quick
+
+    def pick(value, quick_default, default):
+        # ``is None``, not ``or``: an explicit 0 must reach check_config, not become the default
+        return (quick_default if quick else default) if value is None else value
+
     return {
         "quick": quick,
-        "n": args.n or ([2, 4] if quick else [2, 4, 10, 20]),
-        "horizons_s": args.horizons or ([15.0, 25.0] if quick else [15.0, 25.0, 40.0]),
-        "repeats": args.repeats or (1 if quick else 3),
-        "solvers": args.solvers or ["ipopt", "fatrop"],
-        "fatrop_max_n": args.fatrop_max_n if args.fatrop_max_n is not None else (2 if quick else 10),
-        "pso_budget_s": args.pso_budget or (2.0 if quick else 60.0),
+        "n": pick(args.n, [2, 4], [2, 4, 10, 20]),
+        "horizons_s": pick(args.horizons, [15.0, 25.0], [15.0, 25.0, 40.0]),
+        "repeats": pick(args.repeats, 1, 3),
+        "solvers": pick(args.solvers, ["ipopt", "fatrop"], ["ipopt", "fatrop"]),
+        "fatrop_max_n": pick(args.fatrop_max_n, 2, 10),
+        "pso_budget_s": pick(args.pso_budget, 2.0, 60.0),
         "pso_particles": args.pso_particles,
-        "intervals": args.intervals or ([25, 50] if quick else [25, 50, 100]),
-        "growth_n": args.growth_n if args.growth_n is not None else (2 if quick else 4),
+        "intervals": pick(args.intervals, [25, 50], [25, 50, 100]),
+        "growth_n": pick(args.growth_n, 2, 4),
         "time_budget_s": args.time_budget,
     }
+
+
+#: (config key, command-line option, kind, lower bound, what): "int" values are integers >= lower,
+#: "float" values finite numbers > lower
+_CHECKS = (
+    ("n", "--n", "int", 0, "platoon sizes must be integers >= 0"),
+    ("horizons_s", "--horizons", "float", 0.0, "horizons must be finite numbers > 0 [s]"),
+    ("repeats", "--repeats", "int", 1, "must be an integer >= 1"),
+    ("fatrop_max_n", "--fatrop-max-n", "int", 0, "must be an integer >= 0"),
+    ("pso_budget_s", "--pso-budget", "float", 0.0, "must be a finite number > 0 [s]"),
+    ("pso_particles", "--pso-particles", "int", 2, "must be an integer >= 2"),
+    ("intervals", "--intervals", "int", 2, "numbers of time steps must be integers >= 2"),
+    ("growth_n", "--growth-n", "int", 0, "must be an integer >= 0"),
+    ("time_budget_s", "--time-budget", "float", 0.0, "must be a finite number > 0 [s]"),
+)
+
+
+def _ok(value, kind: str, lower) -> bool:
+    if isinstance(value, bool):
+        return False
+    if kind == "int":
+        return isinstance(value, int) and value >= lower
+    return isinstance(value, (int, float)) and np.isfinite(value) and value > lower
+
+
+def check_config(cfg: dict, sim_end: float | None = None) -> str | None:
+    """The one-line error of the first bad option (naming it), or None if all are usable."""
+    for key, option, kind, lower, what in _CHECKS:
+        value = cfg[key]
+        values = value if isinstance(value, (list, tuple)) else [value]
+        if not values:
+            return f"{option}: give at least one value"
+        for v in values:
+            if not _ok(v, kind, lower):
+                return f"{option}: {what}, got {v!r}"
+    if sim_end is not None and not _ok(sim_end, "float", 0.0):
+        return f"--sim-end: must be a finite number > 0 [s], got {sim_end!r}"
+    return None
+
+
+def check_out(out: Path, overwrite: bool) -> str | None:
+    """The one-line error if ``--out`` cannot be written (checked before any work), else None."""
+    parent = out.parent
+    if out.is_dir():
+        return f"--out: {out} is a folder (give the JSON file's name)"
+    if not parent.exists():
+        return f"--out: the folder {parent} of {out} does not exist"
+    if not parent.is_dir():
+        return f"--out: {parent} (the folder of {out}) is not a folder"
+    if not os.access(parent, os.W_OK | os.X_OK):
+        return f"--out: the folder {parent} of {out} is not writable"
+    if out.exists() and not overwrite:
+        return f"--out: {out} exists (use --overwrite to replace it)"
+    return None
+
+
+def write_result(out: Path, text: str) -> str | None:
+    """Write ``text`` to ``out`` through a temporary sibling; on failure remove it and return the
+    one-line error (else None)."""
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, out)
+    except OSError as exc:
+        try:
+            if tmp.is_file() or tmp.is_symlink():
+                tmp.unlink()
+        except OSError:
+            pass
+        return f"--out: cannot write {out} ({exc.strerror or exc})"
+    return None
 
 
 def _machine() -> dict:
@@ -400,15 +478,11 @@ def main(argv: list[str] | None = None) -> int:
                         stream=sys.stderr, format="%(message)s")
     log = logging.getLogger("benchmark")
     out = Path(args.out)
-    if out.exists() and not args.overwrite:
-        print(f"benchmark.py: {out} exists (use --overwrite to replace it)", file=sys.stderr)
-        return 2
     cfg = _config(args)
-    if any(n < 0 for n in cfg["n"]) or any(h <= 0 for h in cfg["horizons_s"]) \
-            or cfg["repeats"] < 1 or cfg["pso_budget_s"] <= 0 or cfg["growth_n"] < 0 \
-            or any(N < 2 for N in cfg["intervals"]):
-        print("benchmark.py: n >= 0, horizons > 0, repeats >= 1, pso budget > 0, growth n >= 0 "
-              "and intervals >= 2 required", file=sys.stderr)
+    # every option and the output path are checked before any work
+    error = check_config(cfg, args.sim_end) or check_out(out, args.overwrite)
+    if error:
+        print(f"benchmark.py: {error}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     machine = _machine()
@@ -430,9 +504,10 @@ def main(argv: list[str] | None = None) -> int:
         print_growth(growth)
     if sim is not None:
         print_sim(sim, batch)
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(json.dumps(result, indent=1, default=float))
-    tmp.replace(out)
+    error = write_result(out, json.dumps(result, indent=1, default=float))
+    if error:
+        print(f"benchmark.py: {error}", file=sys.stderr)
+        return 2
     print(f"\nwrote {out} ({result['total_s']:.1f} s)")
     return 0
 

@@ -51,6 +51,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     from controller.errors import ControllerError
     from controller.experiments import ExperimentSizes, reanalyse, reproduce
+    from sumo_scenarios.errors import ScenarioError
 
     changes = {}
     if args.seeds is not None:
@@ -72,8 +73,9 @@ def main(argv: list[str] | None = None) -> int:
             sizes = (ExperimentSizes.quick_sizes if args.quick else ExperimentSizes.full)(**changes)
             out = reproduce(args.out, sizes, jobs=args.jobs, overwrite=args.overwrite, command=command,
                             progress=not args.no_progress)
-    except ControllerError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    except (ControllerError, ScenarioError) as exc:
+        # one line: the file (or option) and the field at fault, no traceback
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     import json
     data = json.loads((out / "paper_comparison.json").read_text(encoding="utf-8"))

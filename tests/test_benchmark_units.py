@@ -43,3 +43,120 @@ def test_solve_time_summary_counts_missed_deadlines():
     assert empty["count"] == 0 and empty["median_ms"] is None and empty["over_100ms"] is None
     with pytest.raises(ValueError, match="solve_ms"):
         solve_time_summary([1.0, float("nan")])
+
+
+# ------------------------------------------------------------------ options and --out, before any work
+
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+
+SCRIPT = ROOT / "scripts" / "benchmark.py"
+
+
+@pytest.fixture
+def no_work(benchmark, monkeypatch):
+    """main() must refuse bad input before it measures anything."""
+    def fail(*a, **k):
+        raise AssertionError("work started before the input was checked")
+    for name in ("_machine", "run_ocp", "run_pso", "run_growth", "run_sim"):
+        monkeypatch.setattr(benchmark, name, fail)
+    return benchmark
+
+
+def _cfg(benchmark, *argv):
+    args = benchmark._parser().parse_args(list(argv))
+    return benchmark._config(args), args
+
+
+def test_config_keeps_explicit_values_and_defaults(benchmark):
+    cfg, _ = _cfg(benchmark, "--repeats", "0", "--pso-budget", "0")
+    assert cfg["repeats"] == 0 and cfg["pso_budget_s"] == 0.0          # not 3 and 60 s
+    quick, _ = _cfg(benchmark, "--quick")
+    assert quick["repeats"] == 1 and quick["pso_budget_s"] == 2.0 and quick["n"] == [2, 4]
+    full, args = _cfg(benchmark)
+    assert full["repeats"] == 3 and full["pso_budget_s"] == 60.0 and full["intervals"] == [25, 50, 100]
+    assert benchmark.check_config(full, args.sim_end) is None
+    assert benchmark.check_config(quick) is None
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["--repeats", "0"], "--repeats"), (["--repeats", "-1"], "--repeats"),
+    (["--pso-budget", "0"], "--pso-budget"), (["--pso-budget", "nan"], "--pso-budget"),
+    (["--horizons", "nan"], "--horizons"), (["--horizons", "15", "inf"], "--horizons"),
+    (["--horizons", "0"], "--horizons"), (["--pso-particles", "-5"], "--pso-particles"),
+    (["--pso-particles", "1"], "--pso-particles"), (["--time-budget", "nan"], "--time-budget"),
+    (["--time-budget", "0"], "--time-budget"), (["--sim-end", "-1"], "--sim-end"),
+    (["--sim-end", "nan"], "--sim-end"), (["--n", "2", "-1"], "--n"), (["--intervals", "1"], "--intervals"),
+    (["--growth-n", "-1"], "--growth-n"), (["--fatrop-max-n", "-1"], "--fatrop-max-n"),
+])
+def test_bad_option_is_named_in_one_line_before_any_work(no_work, tmp_path, capsys, argv, option):
+    cfg, args = _cfg(no_work, *argv)
+    assert no_work.check_config(cfg, args.sim_end).startswith(option + ": ")
+    out = tmp_path / "b.json"
+    assert no_work.main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"benchmark.py: {option}: ")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bad_out_is_refused_before_any_work(no_work, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bdir").mkdir()
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "old.json").write_text("keep")
+    for argv, text in ((["--out", "nodir/b.json"], "does not exist"),
+                       (["--out", "bdir", "--overwrite"], "is a folder"),
+                       (["--out", "bdir"], "is a folder"),
+                       (["--out", "afile/b.json"], "is not a folder"),
+                       (["--out", "old.json"], "exists (use --overwrite")):
+        assert no_work.main(["--no-ocp", "--no-sim", *argv]) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("benchmark.py: --out: ") and text in err[0], err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "bdir", "old.json"]
+    assert list((tmp_path / "bdir").iterdir()) == [] and (tmp_path / "old.json").read_text() == "keep"
+
+
+def test_write_result_failure_leaves_no_temp_file(benchmark, tmp_path):
+    target = tmp_path / "bdir"
+    target.mkdir()                                   # e.g. became a folder while the benchmark ran
+    err = benchmark.write_result(target, "{}")
+    assert err is not None and err.startswith("--out: ") and "\n" not in err
+    assert [p.name for p in tmp_path.iterdir()] == ["bdir"] and list(target.iterdir()) == []
+    ok = tmp_path / "b.json"
+    assert benchmark.write_result(ok, '{"a": 1}') is None
+    assert ok.read_text() == '{"a": 1}' and sorted(p.name for p in tmp_path.iterdir()) == ["b.json", "bdir"]
+
+
+@pytest.mark.parametrize("argv, start", [
+    (["--no-ocp", "--no-sim", "--out", "nodir/b.json"], "benchmark.py: --out: "),
+    (["--no-ocp", "--no-sim", "--out", "bdir", "--overwrite"], "benchmark.py: --out: "),
+    (["--no-ocp", "--no-sim", "--horizons", "nan", "--out", "b.json"], "benchmark.py: --horizons: "),
+    (["--no-ocp", "--no-sim", "--repeats", "0", "--out", "b.json"], "benchmark.py: --repeats: "),
+    (["--no-ocp", "--no-sim", "--sim-end", "-1", "--out", "b.json"], "benchmark.py: --sim-end: "),
+])
+def test_script_bad_input_is_one_line_exit_2(tmp_path, argv, start):
+    """(--no-ocp --no-sim: a regression fails fast instead of running the benchmark.)"""
+    (tmp_path / "bdir").mkdir()
+    proc = subprocess.run([sys.executable, str(SCRIPT), *argv], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(start), proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bdir"]       # no bdir.tmp, no partial file
+
+
+def test_no_work_run_writes_the_file(tmp_path):
+    """--no-ocp --no-sim: only the machine record, written to a fresh file (and kept without --overwrite)."""
+    out = tmp_path / "b.json"
+    cmd = [sys.executable, str(SCRIPT), "--no-ocp", "--no-sim", "--out", str(out)]
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    import json
+    data = json.loads(out.read_text())
+    assert data["ocp"] == [] and data["config"]["repeats"] == 3
+    assert [p.name for p in tmp_path.iterdir()] == ["b.json"]
+    again = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "exists" in again.stderr
+    assert subprocess.run(cmd + ["--overwrite"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=60).returncode == 0

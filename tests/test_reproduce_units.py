@@ -62,3 +62,104 @@ def test_existing_results_are_refused(tmp_path):
         reproduce(out, ExperimentSizes.quick_sizes(), progress=False)
     assert (out / "something.txt").read_text() == "x"
     assert not list(tmp_path.glob(".out.partial-*"))
+
+
+# ------------------------------------------------------------------ bad sizes, bad experiment.json
+
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from controller.experiments import _clean, _sizes_from_json  # noqa: E402
+
+SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "reproduce_paper.py"
+
+
+@pytest.mark.parametrize("cycles", [0, -2])
+def test_cycles_below_one_name_the_option(cycles):
+    with pytest.raises(ConfigError, match=r"^--cycles: .*>= 1, got " + str(cycles)):
+        ExperimentSizes.quick_sizes(cycles=cycles).validate()
+    with pytest.raises(ConfigError, match=r"^--cycles: "):
+        ExperimentSizes.full(cycles=cycles).validate()
+
+
+@pytest.mark.parametrize("name", ["fig6_cycles", "sens_cycles", "cz_cycles"])
+def test_every_cycles_field_must_be_at_least_one(name):
+    with pytest.raises(ConfigError, match=rf"^{name}: .*>= 1"):
+        ExperimentSizes.full(**{name: 0}).validate()
+
+
+@pytest.mark.parametrize("change, name", [
+    ({"cycles": 2.5}, "--cycles"), ({"size": 6.5}, "--size"), ({"seeds": ("a",)}, "--seeds"),
+    ({"fig6_seeds": (-1,)}, "fig6_seeds"), ({"mpr": 1.5}, "mpr"), ({"mpr": math.nan}, "mpr"),
+    ({"time_budget_s": math.nan}, "time_budget_s"), ({"platoon_spacing_s": 0.0}, "platoon_spacing_s"),
+    ({"fig6_greens_s": (0.0,)}, "fig6_greens_s"), ({"cz_lengths_m": ()}, "cz_lengths_m"),
+    ({"sens_ps": (0.4,)}, "sens_ps"), ({"sens_sizes": (2,)}, "sens_sizes"), ({"cz_seed": True}, "cz_seed"),
+])
+def test_sizes_validation_names_the_field(change, name):
+    with pytest.raises(ConfigError, match="^" + name + ": "):
+        ExperimentSizes.quick_sizes(**change).validate()
+
+
+def _run_script(*args, cwd):
+    return subprocess.run([sys.executable, str(SCRIPT), *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=120)
+
+
+def _one_line_error(proc):
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize("cycles", ["0", "-2"])
+def test_script_bad_cycles_is_one_line_exit_2_before_any_work(tmp_path, cycles):
+    proc = _run_script("--quick", "--cycles", cycles, "--out", str(tmp_path / "out"), "--no-progress",
+                       cwd=tmp_path)
+    line = _one_line_error(proc)
+    assert line.startswith("error: --cycles: ") and "net.xml" not in line
+    assert list(tmp_path.iterdir()) == []          # no output folder, no partial sibling
+
+
+def _sizes_file(tmp_path, text):
+    folder = tmp_path / "old"
+    folder.mkdir(exist_ok=True)
+    (folder / "experiment.json").write_text(text, encoding="utf-8")
+    return folder / "experiment.json"
+
+
+def test_sizes_from_json_round_trip(tmp_path):
+    sizes = ExperimentSizes.quick_sizes(seeds=(3, 4))
+    path = _sizes_file(tmp_path, json.dumps(_clean(dataclasses.asdict(sizes)), indent=2))
+    assert _sizes_from_json(path) == sizes
+
+
+@pytest.mark.parametrize("text, key", [
+    ("{bad", None), ("", None), ("[1, 2]", None), ('{"seeds": "abc"}', "seeds"), ('{"seeds": []}', "seeds"),
+    ('{"cycles": 0}', "cycles"), ('{"size": 6.5}', "size"), ('{"seedz": [1]}', "seedz"),
+    ('{"parts": ["fig6"]}', "parts"), ('{"fig6_cycles": null}', "fig6_cycles"), ('{"mpr": "half"}', "mpr"),
+])
+def test_bad_experiment_json_names_the_file_and_key(tmp_path, text, key):
+    path = _sizes_file(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        _sizes_from_json(path)
+    msg = str(info.value)
+    assert msg.startswith(f"{path}: ") and "\n" not in msg
+    assert "--" not in msg[len(str(path)):]         # the file's key, not a command-line option
+    if key is not None:
+        assert f"field '{key}'" in msg
+
+
+@pytest.mark.parametrize("text, key", [("{bad", None), ('{"seeds": "abc"}', "seeds"), ('{"cycles": -2}', "cycles")])
+def test_script_reanalyse_bad_experiment_json_is_one_line_exit_2(tmp_path, text, key):
+    path = _sizes_file(tmp_path, text)
+    line = _one_line_error(_run_script("--reanalyse", str(path.parent), cwd=tmp_path))
+    assert line.startswith(f"error: {path}: ")
+    assert "--seeds" not in line and "--cycles" not in line
+    if key is not None:
+        assert f"field '{key}'" in line
+    assert sorted(p.name for p in path.parent.iterdir()) == ["experiment.json"]   # nothing written
