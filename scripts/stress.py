@@ -24,7 +24,14 @@ MPR 100 % at 900 veh/h with p 0.95, CZ 250 m, step 0.5 s, seed 2 (8 runs, 40 s o
 finish inside ``--max-minutes`` (estimated from the slowest run of its method so far) is not started:
 it is listed as skipped.
 
-Exit status: 0 every run completed and met the target, 1 some run failed or missed it, 2 bad options.
+Outputs: ``stress.csv``, ``stress.md``, ``runs/``, ``scenarios/`` and ``demands/`` are written into a
+hidden sibling ``.OUT.partial-PID-XXXXXXXX`` and renamed to ``--out`` only when the table is written, so
+a failed or interrupted sweep leaves ``--out`` as it was (the partial folder is removed). An occupied
+``--out`` is refused; ``--overwrite`` replaces a previous sweep's outputs (only then, at the end), and
+refuses a folder that holds anything else (nothing is touched).
+
+Exit status: 0 every run completed and met the target, 1 some run failed or missed it, 2 bad options
+(or the output folder cannot be written), 130 interrupted (Ctrl-C; SIGTERM: 143).
 """
 
 from __future__ import annotations
@@ -33,10 +40,13 @@ import argparse
 import csv
 import json
 import logging
+import os
 import shutil
+import signal
 import sys
 import threading
 import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,6 +59,10 @@ log = logging.getLogger("stress")
 METHODS = ("none", "1+n", "1+n+1", "glosa")
 #: fallback reasons that are not a failed solve (no solve was attempted)
 _NO_SOLVE_REASONS = ("horizon_too_short", "horizon_too_long")
+
+#: what a sweep writes into --out; --overwrite replaces a folder holding only these
+OUTPUT_FILES = ("stress.csv", "stress.md")
+OUTPUT_DIRS = ("runs", "scenarios", "demands")
 
 COLUMNS = ("run", "method", "mpr", "veh_per_h_lane", "p", "cz_m", "step_s", "seed", "status", "vehicles",
            "completed", "collisions", "teleports", "emergency_braking", "emergency_stops", "interventions",
@@ -124,19 +138,111 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _prepare_out(out: Path, overwrite: bool) -> None:
-    from controller.errors import OutputError
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{out}: the output path exists and is not a folder (field '--out')")
-    if out.is_dir() and any(out.iterdir()):
-        if not overwrite:
-            raise OutputError(f"{out}: the output folder is not empty (use --overwrite)")
-        for child in out.iterdir():
-            if child.is_dir():
-                shutil.rmtree(child)
+def _foreign_entry(out: Path) -> str | None:
+    """The first entry of ``out`` that a sweep does not write (``runs/NAME`` for nested ones), else None.
+
+    A sweep's folder holds :data:`OUTPUT_FILES` (at least one of them) and :data:`OUTPUT_DIRS`: run
+    folders (with ``metrics.json``, or a runner's ``.NAME.partial-*`` leftover) in ``runs/``, built
+    scenarios (with ``build.json``) in ``scenarios/``, ``*.rou.xml`` files in ``demands/``. Symlinks are
+    never ours."""
+    entries = sorted(out.iterdir(), key=lambda e: e.name)
+    for e in entries:
+        if e.is_symlink() or not ((e.name in OUTPUT_FILES and e.is_file())
+                                  or (e.name in OUTPUT_DIRS and e.is_dir())):
+            return e.name
+    for e in entries:
+        if e.name not in OUTPUT_DIRS:
+            continue
+        for c in sorted(e.iterdir(), key=lambda c: c.name):
+            if c.is_symlink():
+                return f"{e.name}/{c.name}"
+            if e.name == "runs":
+                ours = c.is_dir() and ((c / "metrics.json").is_file()
+                                       or (c.name.startswith(".") and ".partial-" in c.name))
+            elif e.name == "scenarios":
+                ours = c.is_dir() and (c / "build.json").is_file()
             else:
-                child.unlink()
-    out.mkdir(parents=True, exist_ok=True)
+                ours = c.is_file() and c.name.endswith(".rou.xml")
+            if not ours:
+                return f"{e.name}/{c.name}"
+    return None
+
+
+def _prepare_out(out: Path, overwrite: bool) -> bool:
+    """Check that the sweep may write ``out``; nothing is changed. True when it holds a previous
+    sweep's outputs (replaced at the end, with ``overwrite``)."""
+    from controller.errors import OutputError
+    if not out.name:
+        raise OutputError(f"{out}: not a usable output folder (field '--out')")
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise OutputError(f"{out}: the output path exists and is not a folder (field '--out')")
+    if not out.is_dir() or not any(out.iterdir()):
+        return False
+    if not overwrite:
+        raise OutputError(f"{out}: the output folder is not empty (use --overwrite to replace a previous "
+                          f"sweep, or choose another --out)")
+    foreign = _foreign_entry(out)
+    if foreign is not None:
+        raise OutputError(f"{out}: holds {foreign!r}, which is not a stress output; not replacing it "
+                          f"(choose another --out)")
+    if not any((out / f).is_file() for f in OUTPUT_FILES):
+        raise OutputError(f"{out}: not a stress output folder (no stress.csv or stress.md); not replacing it "
+                          f"(choose another --out)")
+    return True
+
+
+def _make_partial(out: Path) -> Path:
+    """The hidden sibling the sweep writes into (as ``controller.runner`` does for a run folder)."""
+    from controller.errors import OutputError
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.parent / f".{out.name}.partial-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+        tmp.mkdir()
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot create the output folder ({exc.strerror or exc})") from None
+    return tmp
+
+
+def _retarget(tmp: Path, out: Path) -> None:
+    """Point the run records (metrics.json, config.json, command.txt) at ``out`` instead of ``tmp``.
+
+    SUMO's own logs and XML headers keep the paths they were written with (as the runner's do)."""
+    old, new = str(tmp), str(out)
+
+    def swap(v):
+        if isinstance(v, str):
+            return v.replace(old, new)
+        if isinstance(v, list):
+            return [swap(x) for x in v]
+        if isinstance(v, dict):
+            return {k: swap(x) for k, x in v.items()}
+        return v
+    runs = tmp / "runs"
+    for run in sorted(runs.iterdir()) if runs.is_dir() else ():
+        for name in ("metrics.json", "config.json"):
+            f = run / name
+            if f.is_file():
+                data = json.loads(f.read_text(encoding="utf-8"))
+                f.write_text(json.dumps(swap(data), indent=2, allow_nan=False) + "\n", encoding="utf-8")
+        f = run / "command.txt"
+        if f.is_file():
+            f.write_text(f.read_text(encoding="utf-8").replace(old, new), encoding="utf-8")
+
+
+def _swap_in(tmp: Path, out: Path) -> Path | None:
+    """Rename ``tmp`` to ``out``; a previous ``out`` is moved aside first (and back if that fails).
+    Returns the moved-aside folder (to delete), or None."""
+    if not out.is_dir():
+        os.replace(tmp, out)
+        return None
+    old = out.with_name(f".{out.name}.old-{uuid.uuid4().hex[:8]}")
+    os.replace(out, old)
+    try:
+        os.replace(tmp, out)
+    except BaseException:
+        os.replace(old, out)
+        raise
+    return old
 
 
 def _build(out: Path, cases: list[Case], oz: float, flow_s: float) -> tuple[dict[Case, Path], dict[Case, Path]]:
@@ -233,13 +339,65 @@ def _markdown(rows: list[dict], totals: dict, header: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+class _Interrupted(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C."""
+
+
+@dataclass
+class _OutState:
+    """Where the sweep writes, for the clean-up and the one-line message on failure or Ctrl-C."""
+
+    out: Path
+    tmp: Path | None = None
+    had_old: bool = False
+    published: bool = False
+    old: Path | None = None
+
+    def discard(self) -> None:
+        """Remove the partial folder (and a moved-aside previous sweep once the new one is in place)."""
+        if self.tmp is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+        if self.published and self.old is not None:
+            shutil.rmtree(self.old, ignore_errors=True)
+
+    def public(self, text: str) -> str:
+        """``text`` with the partial folder's path shown as the output folder's."""
+        return text.replace(str(self.tmp), str(self.out)) if self.tmp is not None else text
+
+    def kept(self) -> str:
+        if self.published:
+            return f"{self.out} was already written"
+        if self.had_old:
+            return f"previous outputs in {self.out} kept"
+        return "nothing written"
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = _parser().parse_args(argv)
+    state = _OutState(Path(args.out).expanduser().resolve())
+    previous_term = None
+    if threading.current_thread() is threading.main_thread():
+        def on_term(signum, frame):
+            raise _Interrupted()
+        previous_term = signal.signal(signal.SIGTERM, on_term)
+    try:
+        return _sweep(args, argv, state)
+    except KeyboardInterrupt as exc:
+        state.discard()
+        how = "terminated (SIGTERM)" if isinstance(exc, _Interrupted) else "interrupted"
+        print(f"{how}; {state.kept()}", file=sys.stderr, flush=True)
+        return 143 if isinstance(exc, _Interrupted) else 130
+    finally:
+        if previous_term is not None:
+            signal.signal(signal.SIGTERM, previous_term)
+
+
+def _sweep(args: argparse.Namespace, argv: list[str], state: _OutState) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     from cloud_coordinator.params import Params
-    from controller.batch import local_executor, run_batch
+    from controller.batch import local_executor, run_batch, stop_workers
     from controller.config import RunConfig
     from controller.errors import ConfigError, ControllerError
     from controller.methods import get_method
@@ -249,7 +407,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     budget_min = args.max_minutes if args.max_minutes is not None else (2.0 if args.quick else 15.0)
     flow_s = args.flow_s if args.flow_s is not None else (40.0 if args.quick else 90.0)
-    out = Path(args.out).expanduser().resolve()
+    out = state.out
     try:
         if not budget_min > 0:
             raise ConfigError(f"--max-minutes: must be > 0, got {budget_min}")
@@ -259,85 +417,123 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError("--flow-s/--oz-length: must be > 0")
         for method in args.methods:
             get_method(method)
-        _prepare_out(out, args.overwrite)
-        cases = sample_grid(args.quick)
-        scenarios, demands = _build(out, cases, args.oz_length, flow_s)
+        state.had_old = _prepare_out(out, args.overwrite)
     except (ControllerError, ScenarioError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    end_s = flow_s + 70.0
-    command = [Path(sys.executable).name, "scripts/stress.py", *argv]
-    jobs: list[tuple[Case, str, RunSpec]] = []
-    for case in cases:
-        for method in args.methods:
-            config = RunConfig(scenario=str(scenarios[case]), demand=str(demands[case]), method=method,
-                               seed=case.seed, end_s=end_s, step_length_s=case.step,
-                               params=Params(p=case.p))   # the zones are the built scenario's detectors
-            jobs.append((case, method, RunSpec(config, str(out / "runs"), True, tuple(command), True)))
-    deadline = t0 + 60.0 * budget_min
-    results: dict[int, tuple[Case, str, RunResult]] = {}
-    slowest: dict[str, float] = {}
-    lock = threading.Lock()
-    queue = list(range(len(jobs)))
-    skipped: list[int] = []
-    executor = local_executor(args.jobs)
-
-    def worker() -> None:
-        while True:
-            with lock:
-                if not queue:
-                    return
-                i = queue.pop(0)
-                case, method, spec = jobs[i]
-                estimate = slowest.get(method, max(slowest.values(), default=0.0))
-                if time.monotonic() + estimate > deadline:
-                    skipped.append(i)
-                    continue
-            res = run_batch([spec], executor=executor, progress=False)[0]
-            with lock:
-                slowest[method] = max(slowest.get(method, 0.0), res.wall_time_s)
-                results[i] = (case, method, res)
-            print(f"[{time.monotonic() - t0:6.0f} s] {res.name}: {'ok' if res.ok else 'FAILED'} "
-                  f"({res.wall_time_s:.0f} s)", file=sys.stderr, flush=True)
-
     try:
-        threads = [threading.Thread(target=worker, daemon=True) for _ in range(args.jobs)]
-        for th in threads:
-            th.start()
-        for th in threads:
-            th.join()
-    finally:
-        executor.shutdown(wait=True, cancel_futures=True)
-    rows: list[dict] = []
-    for i, (case, method, spec) in enumerate(jobs):
-        if i in results:
-            rows.append(_row(*results[i]))
-        else:
-            rows.append(_row(case, method, RunResult(run_name(spec.config), False, None,
-                                                     "skipped: time budget", 0.0)) | {"status": "skipped"})
-    _verdicts(rows)
-    totals = _totals(rows)
-    elapsed = time.monotonic() - t0
-    header = (f"# Stress sweep ({'quick' if args.quick else 'full'}): {len(cases)} combinations x "
-              f"{len(args.methods)} methods, {totals['completed']} runs completed in {elapsed / 60:.1f} min "
-              f"(budget {budget_min:g} min, --jobs {args.jobs})\n\n"
-              f"Demand: Poisson flows for {flow_s:g} s on every approach (1 lane), simulation end {end_s:g} s, "
-              f"OZ {args.oz_length:g} m. interventions = steps where SUMO's checks overrode a speed command "
-              f"(BLOV and the method); solver_failures = fallbacks after a failed, infeasible or over-budget "
-              f"solve (fallbacks also count plans not attempted: horizon too short/long).")
-    if skipped:
-        header += (f"\n\nTime budget reached: {len(skipped)} of {len(jobs)} runs skipped "
-                   f"(listed with status 'skipped').")
-    with open(out / "stress.csv", "w", newline="", encoding="utf-8") as fh:
-        w = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore", lineterminator="\n")
-        w.writeheader()
+        state.tmp = _make_partial(out)
+        work = state.tmp
+        cases = sample_grid(args.quick)
+        scenarios, demands = _build(work, cases, args.oz_length, flow_s)
+        end_s = flow_s + 70.0
+        command = [Path(sys.executable).name, "scripts/stress.py", *argv]
+        jobs: list[tuple[Case, str, RunSpec]] = []
+        for case in cases:
+            for method in args.methods:
+                config = RunConfig(scenario=str(scenarios[case]), demand=str(demands[case]), method=method,
+                                   seed=case.seed, end_s=end_s, step_length_s=case.step,
+                                   params=Params(p=case.p))   # the zones are the built scenario's detectors
+                jobs.append((case, method, RunSpec(config, str(work / "runs"), True, tuple(command), True)))
+        deadline = t0 + 60.0 * budget_min
+        results: dict[int, tuple[Case, str, RunResult]] = {}
+        slowest: dict[str, float] = {}
+        lock = threading.Lock()
+        queue = list(range(len(jobs)))
+        skipped: list[int] = []
+        stop = threading.Event()
+        executor = local_executor(args.jobs)
+
+        def worker() -> None:
+            while True:
+                with lock:
+                    if not queue or stop.is_set():
+                        return
+                    i = queue.pop(0)
+                    case, method, spec = jobs[i]
+                    estimate = slowest.get(method, max(slowest.values(), default=0.0))
+                    if time.monotonic() + estimate > deadline:
+                        skipped.append(i)
+                        continue
+                try:
+                    res = run_batch([spec], executor=executor, progress=False)[0]
+                except BaseException as exc:  # pool stopped (Ctrl-C: BatchInterrupted) or broken: no traceback
+                    res = RunResult(run_name(spec.config), False, None,
+                                    f"worker failed: {type(exc).__name__}: {exc}".splitlines()[0], 0.0)
+                if stop.is_set():
+                    return
+                with lock:
+                    slowest[method] = max(slowest.get(method, 0.0), res.wall_time_s)
+                    results[i] = (case, method, res)
+                print(f"[{time.monotonic() - t0:6.0f} s] {res.name}: {'ok' if res.ok else 'FAILED'} "
+                      f"({res.wall_time_s:.0f} s)", file=sys.stderr, flush=True)
+
+        try:
+            threads = [threading.Thread(target=worker, daemon=True) for _ in range(args.jobs)]
+            for th in threads:
+                th.start()
+            for th in threads:
+                th.join()
+        except BaseException:                       # Ctrl-C: no new runs, stop the running ones
+            stop.set()
+            with lock:
+                queue.clear()
+            stop_workers(executor)
+            raise
+        finally:
+            executor.shutdown(wait=True, cancel_futures=True)
+        rows: list[dict] = []
+        for i, (case, method, spec) in enumerate(jobs):
+            if i in results:
+                rows.append(_row(*results[i]))
+            else:
+                rows.append(_row(case, method, RunResult(run_name(spec.config), False, None,
+                                                         "skipped: time budget", 0.0)) | {"status": "skipped"})
         for r in rows:
-            w.writerow(r)
-    md = _markdown(rows, totals, header)
-    (out / "stress.md").write_text(md, encoding="utf-8")
+            r["error"] = state.public(r["error"])
+        _verdicts(rows)
+        totals = _totals(rows)
+        elapsed = time.monotonic() - t0
+        header = (f"# Stress sweep ({'quick' if args.quick else 'full'}): {len(cases)} combinations x "
+                  f"{len(args.methods)} methods, {totals['completed']} runs completed in {elapsed / 60:.1f} min "
+                  f"(budget {budget_min:g} min, --jobs {args.jobs})\n\n"
+                  f"Demand: Poisson flows for {flow_s:g} s on every approach (1 lane), simulation end {end_s:g} s, "
+                  f"OZ {args.oz_length:g} m. interventions = steps where SUMO's checks overrode a speed command "
+                  f"(BLOV and the method); solver_failures = fallbacks after a failed, infeasible or over-budget "
+                  f"solve (fallbacks also count plans not attempted: horizon too short/long).")
+        if skipped:
+            header += (f"\n\nTime budget reached: {len(skipped)} of {len(jobs)} runs skipped "
+                       f"(listed with status 'skipped').")
+        with open(work / "stress.csv", "w", newline="", encoding="utf-8") as fh:
+            w = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore", lineterminator="\n")
+            w.writeheader()
+            for r in rows:
+                w.writerow(r)
+        md = _markdown(rows, totals, header)
+        (work / "stress.md").write_text(md, encoding="utf-8")
+        ok = totals["failed"] == 0 and totals["safety_misses"] == 0
+        code = 0 if ok else 1
+        _retarget(state.tmp, out)
+        _prepare_out(out, args.overwrite)          # again: it may have changed meanwhile
+        state.old = _swap_in(state.tmp, out)
+        state.published, state.tmp = True, None
+        state.discard()
+    except (ControllerError, ScenarioError) as exc:
+        state.discard()
+        print(f"error: {state.public(str(exc))}; {state.kept()}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        state.discard()
+        print(f"error: {out}: cannot write the outputs ({state.public(str(exc.strerror or exc))}); "
+              f"{state.kept()}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        raise                                       # main() cleans up and says so
+    except BaseException:
+        state.discard()
+        raise
     print(md)
-    ok = totals["failed"] == 0 and totals["safety_misses"] == 0
-    return 0 if ok else 1
+    return code
 
 
 if __name__ == "__main__":
