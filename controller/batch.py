@@ -12,7 +12,6 @@ import contextlib
 import logging
 import multiprocessing
 import os
-import re
 import signal
 import tempfile
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed, wait
@@ -22,6 +21,7 @@ from typing import Iterable, Sequence
 from .config import RunConfig
 from .errors import ConfigError, OutputError, RunInterrupted
 from .runner import RunResult, RunSpec, execute_run, run_name
+from .staging import PARTIAL_NAME
 
 __all__ = ["build_specs", "check_output_dir", "local_executor", "run_batch", "format_summary",
            "BatchInterrupted", "stop_workers"]
@@ -29,8 +29,6 @@ __all__ = ["build_specs", "check_output_dir", "local_executor", "run_batch", "fo
 #: after a Ctrl-C, how long [s] the local workers may take to stop by themselves before SIGTERM
 STOP_GRACE_S = 5.0
 
-#: the hidden work folder of a run in progress (controller.runner.run_one): .NAME.partial-PID-HEX
-_PARTIAL = re.compile(r"^\..+\.partial-(\d+)-[0-9a-f]{8}$")
 
 
 class BatchInterrupted(RunInterrupted):
@@ -89,7 +87,7 @@ def _remove_stale_partials(out: Path) -> None:
     A live run's folder (its process still exists on this machine) is left alone."""
     import shutil
     for entry in out.iterdir():
-        m = _PARTIAL.match(entry.name)
+        m = PARTIAL_NAME.match(entry.name)
         if m is None or not entry.is_dir():
             continue
         pid = int(m.group(1))

@@ -435,14 +435,14 @@ def _translate_json(obj: Any, pairs: Sequence[tuple[str, str]]) -> Any:
 def _write_run_folder(spec: RunSpec, outcome: _Outcome, origin_root: str) -> Path:
     """Unpack a worker's run folder into ``spec.out_dir`` atomically, paths mapped to this machine."""
     from .runner import _clean_nan, _finalize, _write_json
+    from .staging import partial_sibling
     name = run_name(spec.config)
     out_dir = Path(spec.out_dir).expanduser().resolve()
     final = out_dir / name
     pairs = _translation(outcome, origin_root, out_dir)
     own_config = _clean_nan(spec.config.to_dict())
-    work = out_dir / f".{name}.partial-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     try:
-        work.mkdir(parents=True)
+        work = partial_sibling(final)
     except OSError as exc:
         raise OutputError(f"{out_dir}: cannot create the run folder ({exc.strerror or exc})") from None
     try:

@@ -38,7 +38,6 @@ import shutil
 import statistics
 import sys
 import time
-import uuid
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +50,7 @@ from cloud_coordinator.params import Params
 from .config import RunConfig
 from .errors import ConfigError, OutputError
 from .runner import RunResult, RunSpec, run_name
+from .staging import partial_sibling, swap_into_place
 
 __all__ = ["PAPER", "ExperimentSizes", "Job", "reproduce", "reanalyse", "plan_jobs", "platoon_vehicle", "run_table_means",
            "read_vehicles_csv", "METHODS", "PLATOON_ID"]
@@ -1433,9 +1433,7 @@ def reproduce(out: str | Path, sizes: ExperimentSizes, *, jobs: int = 2, overwri
     if _holds_results(final) and not overwrite:
         raise OutputError(f"{final}: the output folder already holds results (use --overwrite)")
     try:
-        final.parent.mkdir(parents=True, exist_ok=True)
-        tmp = final.parent / f".{final.name}.partial-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-        tmp.mkdir()
+        tmp = partial_sibling(final)
     except OSError as exc:
         raise OutputError(f"{final}: cannot create the output folder ({exc.strerror or exc})") from None
     runs_done = False
@@ -1450,13 +1448,7 @@ def reproduce(out: str | Path, sizes: ExperimentSizes, *, jobs: int = 2, overwri
         runs_done = True
         _fix_paths(tmp, str(tmp), str(final))
         _write_outputs(tmp, final, sizes, job_list, results, command, time.perf_counter() - t_start)
-        if final.exists():
-            old = final.parent / f".{final.name}.old-{uuid.uuid4().hex[:8]}"
-            os.replace(final, old)
-            os.replace(tmp, final)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, final)
+        swap_into_place(tmp, final)
     except KeyboardInterrupt:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

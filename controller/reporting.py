@@ -102,10 +102,8 @@ import html
 import json
 import logging
 import math
-import os
 import re
 import shutil
-import uuid
 import xml.etree.ElementTree as ET
 from bisect import bisect_right
 from dataclasses import dataclass
@@ -113,6 +111,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 from .errors import ControllerError
+from .staging import partial_sibling, swap_into_place
 
 __all__ = ["ReportError", "ReportOptions", "Run", "GreenPhase", "SignalProgram", "RUN_VALUES",
            "discover_run_folders", "load_run", "load_runs", "run_values", "green_phases", "aggregate_runs",
@@ -1140,20 +1139,6 @@ def _prepare_out_dir(out_dir: Path, overwrite: bool) -> None:
                               f"it (move it away or choose another --out)")
 
 
-def _finalize(tmp: Path, out_dir: Path) -> None:
-    if out_dir.is_dir():
-        old = out_dir.with_name(f".{out_dir.name}.old-{uuid.uuid4().hex[:8]}")
-        os.replace(out_dir, old)
-        try:
-            os.replace(tmp, out_dir)
-        except OSError:
-            os.replace(old, out_dir)
-            raise
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, out_dir)
-
-
 def write_report(paths: Iterable[str | Path], out_dir: str | Path, options: ReportOptions = ReportOptions(),
                  overwrite: bool = False) -> Path:
     """Read the run folders under ``paths`` and write the report into ``out_dir``; returns report.md."""
@@ -1170,15 +1155,13 @@ def write_report(paths: Iterable[str | Path], out_dir: str | Path, options: Repo
                 _resolve_lane(run, options.approach)
     _check_selectors(runs, options)
     try:
-        out_dir.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-        tmp.mkdir()
+        tmp = partial_sibling(out_dir)
     except OSError as exc:
         raise ReportError(f"{out_dir}: cannot create the report folder ({exc.strerror or exc})") from None
     try:
         _build(runs, tmp, options)
         _prepare_out_dir(out_dir, overwrite)  # again: it may have changed meanwhile
-        _finalize(tmp, out_dir)
+        swap_into_place(tmp, out_dir)
     except OSError as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         raise ReportError(f"{out_dir}: cannot write the report ({exc.strerror or exc})") from None

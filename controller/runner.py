@@ -19,7 +19,6 @@ import signal
 import sys
 import threading
 import time
-import uuid
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -29,6 +28,7 @@ from typing import Any, Iterator
 from .config import RunConfig
 from .errors import ControllerError, InputError, OutputError, RunInterrupted, SimulationError
 from .methods import create_method
+from .staging import partial_sibling, swap_into_place
 
 __all__ = ["RunSpec", "RunResult", "PreparedScenario", "run_name", "execute_run", "run_one",
            "prepare_scenario", "check_scenario", "validate_demand", "read_net_summary", "sumo_binary"]
@@ -505,9 +505,7 @@ def run_one(spec: RunSpec) -> Path:
     if final.exists() and not spec.overwrite:
         raise OutputError(f"{final}: the run folder already holds results (use --overwrite)")
     try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        work_dir = out_dir / f".{name}.partial-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-        work_dir.mkdir()
+        work_dir = partial_sibling(final)
     except OSError as exc:
         raise OutputError(f"{out_dir}: cannot create the run folder ({exc.strerror or exc})") from None
     started = datetime.now(timezone.utc)
@@ -578,15 +576,9 @@ def _write_trace(trace: list, path: Path) -> None:
 
 
 def _finalize(work_dir: Path, final: Path, overwrite: bool) -> None:
-    if final.exists():
-        if not overwrite:
-            raise OutputError(f"{final}: the run folder already holds results (use --overwrite)")
-        old = final.with_name(f".{final.name}.old-{uuid.uuid4().hex[:8]}")
-        os.replace(final, old)
-        os.replace(work_dir, final)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(work_dir, final)
+    if final.exists() and not overwrite:
+        raise OutputError(f"{final}: the run folder already holds results (use --overwrite)")
+    swap_into_place(work_dir, final)
 
 
 @contextlib.contextmanager

@@ -46,7 +46,6 @@ import signal
 import sys
 import threading
 import time
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -192,15 +191,13 @@ def _prepare_out(out: Path, overwrite: bool) -> bool:
 
 
 def _make_partial(out: Path) -> Path:
-    """The hidden sibling the sweep writes into (as ``controller.runner`` does for a run folder)."""
+    """The hidden sibling the sweep writes into (:mod:`controller.staging`)."""
     from controller.errors import OutputError
+    from controller.staging import partial_sibling
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.parent / f".{out.name}.partial-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-        tmp.mkdir()
+        return partial_sibling(out)
     except OSError as exc:
         raise OutputError(f"{out}: cannot create the output folder ({exc.strerror or exc})") from None
-    return tmp
 
 
 def _retarget(tmp: Path, out: Path) -> None:
@@ -227,22 +224,6 @@ def _retarget(tmp: Path, out: Path) -> None:
         f = run / "command.txt"
         if f.is_file():
             f.write_text(f.read_text(encoding="utf-8").replace(old, new), encoding="utf-8")
-
-
-def _swap_in(tmp: Path, out: Path) -> Path | None:
-    """Rename ``tmp`` to ``out``; a previous ``out`` is moved aside first (and back if that fails).
-    Returns the moved-aside folder (to delete), or None."""
-    if not out.is_dir():
-        os.replace(tmp, out)
-        return None
-    old = out.with_name(f".{out.name}.old-{uuid.uuid4().hex[:8]}")
-    os.replace(out, old)
-    try:
-        os.replace(tmp, out)
-    except BaseException:
-        os.replace(old, out)
-        raise
-    return old
 
 
 def _build(out: Path, cases: list[Case], oz: float, flow_s: float) -> tuple[dict[Case, Path], dict[Case, Path]]:
@@ -351,14 +332,11 @@ class _OutState:
     tmp: Path | None = None
     had_old: bool = False
     published: bool = False
-    old: Path | None = None
 
     def discard(self) -> None:
-        """Remove the partial folder (and a moved-aside previous sweep once the new one is in place)."""
+        """Remove the partial folder."""
         if self.tmp is not None:
             shutil.rmtree(self.tmp, ignore_errors=True)
-        if self.published and self.old is not None:
-            shutil.rmtree(self.old, ignore_errors=True)
 
     def public(self, text: str) -> str:
         """``text`` with the partial folder's path shown as the output folder's."""
@@ -398,6 +376,7 @@ def _sweep(args: argparse.Namespace, argv: list[str], state: _OutState) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     from cloud_coordinator.params import Params
     from controller.batch import local_executor, run_batch, stop_workers
+    from controller.staging import swap_into_place
     from controller.config import RunConfig
     from controller.errors import ConfigError, ControllerError
     from controller.methods import get_method
@@ -515,9 +494,8 @@ def _sweep(args: argparse.Namespace, argv: list[str], state: _OutState) -> int:
         code = 0 if ok else 1
         _retarget(state.tmp, out)
         _prepare_out(out, args.overwrite)          # again: it may have changed meanwhile
-        state.old = _swap_in(state.tmp, out)
+        swap_into_place(state.tmp, out)
         state.published, state.tmp = True, None
-        state.discard()
     except (ControllerError, ScenarioError) as exc:
         state.discard()
         print(f"error: {state.public(str(exc))}; {state.kept()}", file=sys.stderr)

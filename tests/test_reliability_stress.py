@@ -170,29 +170,3 @@ def test_failed_or_interrupted_overwrite_keeps_previous_sweep_success_replaces_i
         assert Path(m["scenario"]).is_file() and Path(m["scenario"]).is_relative_to(out), m["scenario"]
         assert Path(m["demand"]).is_file() and Path(m["demand"]).is_relative_to(out), m["demand"]
         assert ".partial-" not in (run / "config.json").read_text() + (run / "command.txt").read_text()
-
-
-def test_swap_in_restores_the_previous_outputs_when_the_rename_fails(tmp_path, monkeypatch):
-    """Pure file logic: the second rename fails, the old folder goes back in place."""
-    stress = _load_stress(monkeypatch)
-    out, tmp = tmp_path / "s", tmp_path / ".s.partial-1-abc"
-    out.mkdir()
-    (out / "stress.csv").write_text("old\n")
-    tmp.mkdir()
-    (tmp / "stress.csv").write_text("new\n")
-    real = stress.os.replace
-    calls = []
-
-    def flaky(src, dst):
-        calls.append((src, dst))
-        if len(calls) == 2:
-            raise OSError(28, "No space left on device")
-        return real(src, dst)
-    monkeypatch.setattr(stress.os, "replace", flaky)
-    with pytest.raises(OSError):
-        stress._swap_in(tmp, out)
-    assert (out / "stress.csv").read_text() == "old\n" and (tmp / "stress.csv").read_text() == "new\n"
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".s.partial-1-abc", "s"]
-    monkeypatch.setattr(stress.os, "replace", real)
-    old = stress._swap_in(tmp, out)
-    assert (out / "stress.csv").read_text() == "new\n" and old is not None and old.name.startswith(".s.old-")
