@@ -35,8 +35,8 @@ class BatchInterrupted(RunInterrupted):
     """Ctrl-C or SIGTERM stopped a batch; ``results`` has a row for every run (the unfinished
     ones failed with ``interrupted``)."""
 
-    def __init__(self, results: list[RunResult]) -> None:
-        super().__init__("batch interrupted")
+    def __init__(self, results: list[RunResult], signum: int = signal.SIGINT) -> None:
+        super().__init__("batch interrupted", signum)
         self.results = results
 
 log = logging.getLogger(__name__)
@@ -152,7 +152,8 @@ def run_batch(specs: Sequence[RunSpec], jobs: int = 1, executor: Executor | None
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix_str(f"{res.name}: {'ok' if res.ok else 'FAILED'}")
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
+        signum = getattr(stop, "signum", signal.SIGINT)
         for fut in futures:
             fut.cancel()
         if own:
@@ -165,7 +166,7 @@ def run_batch(specs: Sequence[RunSpec], jobs: int = 1, executor: Executor | None
                 results[i] = fut.result()
         rows = [results.get(i) or RunResult(run_name(spec.config), False, None, "interrupted", 0.0)
                 for i, spec in enumerate(specs)]
-        raise BatchInterrupted(rows) from None
+        raise BatchInterrupted(rows, signum) from None
     finally:
         if bar is not None:
             bar.close()
@@ -184,7 +185,7 @@ def _raise_on_sigterm():
         return None
 
     def interrupted(signum, frame):
-        raise RunInterrupted("signal SIGTERM")
+        raise RunInterrupted("signal SIGTERM", signal.SIGTERM)
 
     return signal.signal(signal.SIGTERM, interrupted)
 

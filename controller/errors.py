@@ -30,4 +30,9 @@ class SimulationError(ControllerError):
 class RunInterrupted(KeyboardInterrupt):
     """A run or batch was stopped by SIGINT (Ctrl-C) or SIGTERM; no results were published for it.
 
-    A KeyboardInterrupt, so that everything that cleans up on one cleans up on SIGTERM too."""
+    A KeyboardInterrupt, so that everything that cleans up on one cleans up on SIGTERM too.
+    ``signum`` is the signal (exit status 128 + signum, the shell's convention)."""
+
+    def __init__(self, message: str = "interrupted", signum: int = 2) -> None:
+        super().__init__(message)
+        self.signum = signum

@@ -596,7 +596,7 @@ def _interrupts_once() -> Iterator[None]:
         if raised:
             return
         raised.append(signum)
-        raise RunInterrupted(f"signal {signal.Signals(signum).name}")
+        raise RunInterrupted(f"signal {signal.Signals(signum).name}", signum)
 
     previous = {sig: signal.signal(sig, interrupted) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:

@@ -10,8 +10,8 @@ One process per run, --jobs at a time on this machine (--executor local, the def
 of a running dask scheduler (--executor dask --scheduler ADDRESS; needs pip install .[dask]); each
 completed run writes DIR/<demand>__<method>__seed<S>/ (see docs/outputs.md) on this machine either way.
 Exit status: 0 all runs completed, 1 some run failed (a bad demand file fails its own run; the
-others go on), 2 bad options or a bad scenario (checked once, before any run), 130 interrupted
-(Ctrl-C or SIGTERM: the completed runs are kept, the others leave no folder).
+others go on), 2 bad options or a bad scenario (checked once, before any run), 130 (Ctrl-C) or
+143 (SIGTERM) interrupted: the completed runs are kept, the others leave no folder.
 """
 
 from __future__ import annotations
@@ -111,10 +111,10 @@ def main(argv: list[str] | None = None) -> int:
         _remove_if_created(out, out_existed)
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
         _remove_if_created(out, out_existed)
         print("interrupted: no run was started", file=sys.stderr)
-        return 130
+        return 128 + int(getattr(stop, "signum", 2))
     try:
         if executor is None:
             results = run_batch(specs, jobs=args.jobs, progress=not args.no_progress)
@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         done = sum(r.ok for r in stop.results)
         print(f"interrupted: {done} of {len(specs)} runs completed and were kept; the others left "
               f"no folder", file=sys.stderr)
-        return 130
+        return 128 + int(stop.signum)
     print(format_summary(results))
     return 0 if all(r.ok for r in results) else 1
 

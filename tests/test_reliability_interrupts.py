@@ -62,7 +62,7 @@ def test_an_interrupted_batch_publishes_nothing_half_done(tmp_path, how):
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 130, stderr
+    assert proc.returncode == (130 if how == "ctrl_c" else 143), stderr
     assert "Traceback" not in stderr, stderr
     assert "interrupted: 0 of 2 runs completed" in stderr
     # the summary still lists both runs, neither as completed
