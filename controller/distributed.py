@@ -653,7 +653,10 @@ class DaskRunExecutor(cf.Executor):
             with self._lock:
                 self._pending.pop(key, None)
             dfut.release()
-        future.set_result(result)
+        try:
+            future.set_result(result)
+        except cf.InvalidStateError:    # cancelled: an interrupted batch stopped waiting for it
+            pass
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         self._shutdown = True
