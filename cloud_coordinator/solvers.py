@@ -184,21 +184,25 @@ def _signals_passed_through():
         yield
         return
     noted: list[int] = []
-    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous: dict[int, Any] = {}
 
     def note(signum, frame):
         noted.append(signum)
         raise KeyboardInterrupt      # what CasADi expects from a signal: it stops the solver
 
-    for sig, handler in previous.items():
-        if handler not in (signal.SIG_IGN, None):
-            signal.signal(sig, note)
     try:
-        yield
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(sig) not in (signal.SIG_IGN, None):   # ignored stays ignored
+                previous[sig] = signal.signal(sig, note)
+        try:
+            yield
+        except KeyboardInterrupt:
+            if not noted:
+                raise
+            # ours, escaped outside CasADi's call: delivered below as the signal it was
     finally:
         for sig, handler in previous.items():
-            if handler not in (signal.SIG_IGN, None):
-                signal.signal(sig, handler)
+            signal.signal(sig, handler)
     if noted:
         signal.raise_signal(noted[0])
 

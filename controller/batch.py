@@ -14,14 +14,16 @@ import multiprocessing
 import os
 import signal
 import tempfile
+import threading
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed, wait
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Iterable, Sequence
 
 from .config import RunConfig
 from .errors import ConfigError, OutputError, RunInterrupted
 from .runner import RunResult, RunSpec, execute_run, run_name
-from .staging import PARTIAL_NAME
+from .staging import PARTIAL_NAME, this_host
 
 __all__ = ["build_specs", "check_output_dir", "local_executor", "run_batch", "format_summary",
            "BatchInterrupted", "stop_workers"]
@@ -82,21 +84,21 @@ def check_output_dir(out_dir: str | Path, names: Iterable[str], overwrite: bool)
 
 
 def _remove_stale_partials(out: Path) -> None:
-    """Remove the work folders of runs whose process is gone (killed: SIGKILL, a power cut).
-
-    A live run's folder (its process still exists on this machine) is left alone."""
+    """Remove the work folders of this machine's runs whose process is gone (killed: SIGKILL, a
+    power cut, a crashed worker). Live runs' folders and other machines' are left alone."""
     import shutil
+    host = this_host()
     for entry in out.iterdir():
         m = PARTIAL_NAME.match(entry.name)
-        if m is None or not entry.is_dir():
+        if m is None or m.group(1) != host or not entry.is_dir():
             continue
-        pid = int(m.group(1))
+        pid = int(m.group(2))
         try:
             os.kill(pid, 0)
             continue                      # alive (or not ours to signal): leave it
         except ProcessLookupError:
             pass
-        except PermissionError:
+        except (PermissionError, OverflowError):
             continue
         log.warning("%s: removing the work folder of an interrupted run (process %d is gone)",
                     entry, pid)
@@ -113,22 +115,24 @@ def local_executor(jobs: int) -> ProcessPoolExecutor:
 
 def run_batch(specs: Sequence[RunSpec], jobs: int = 1, executor: Executor | None = None,
               progress: bool = True) -> list[RunResult]:
-    """Run every spec; results in the order of ``specs``. A failed run does not stop the others.
+    """Run every spec; results in the order of ``specs``. A failed run does not stop the others,
+    nor does a worker process that dies (the local pool is then replaced for the runs left).
 
     Ctrl-C (or SIGTERM to this process) stops the batch: runs not started are cancelled, the
     local workers are stopped (each removes its partial folder, so nothing half-done is
-    published), and :class:`BatchInterrupted` carries the rows of the runs that completed.
+    published), and :class:`BatchInterrupted` carries the rows of the runs that completed. A
+    signal that reaches one worker only fails that run ("interrupted").
     """
     own = executor is None
     ex = local_executor(jobs) if own else executor
     results: dict[int, RunResult] = {}
     futures: dict[Future, int] = {}
     bar = None
-    previous_term = _raise_on_sigterm()
     # the local pool gets a run only when a worker is free: a process pool queues one call
     # beyond its workers, which would start after a Ctrl-C; another executor gets them all
     window = max(1, jobs) if own else len(specs)
     waiting = list(range(len(specs)))
+    previous_term = _raise_on_sigterm()
     try:
         if progress:
             from tqdm import tqdm
@@ -137,7 +141,14 @@ def run_batch(specs: Sequence[RunSpec], jobs: int = 1, executor: Executor | None
         while waiting or running:
             while waiting and len(running) < window:
                 i = waiting.pop(0)
-                fut = ex.submit(execute_run, specs[i])
+                try:
+                    fut = ex.submit(execute_run, specs[i])
+                except BrokenProcessPool:     # a worker died: a new pool for the runs left
+                    if not own:
+                        raise
+                    ex.shutdown(wait=True)
+                    ex = local_executor(jobs)
+                    fut = ex.submit(execute_run, specs[i])
                 futures[fut] = i
                 running.add(fut)
             fut = next(as_completed(running))
@@ -145,6 +156,9 @@ def run_batch(specs: Sequence[RunSpec], jobs: int = 1, executor: Executor | None
             i = futures[fut]
             try:
                 res = fut.result()
+            except KeyboardInterrupt as exc:   # a signal to this worker alone (kill PID)
+                res = RunResult(run_name(specs[i].config), False, None,
+                                f"interrupted ({exc or 'signal'} in its worker)", 0.0)
             except Exception as exc:  # a worker died (crash, killed): still a row in the summary
                 res = RunResult(run_name(specs[i].config), False, None,
                                 f"worker failed: {type(exc).__name__}: {exc}".splitlines()[0], 0.0)
@@ -154,40 +168,62 @@ def run_batch(specs: Sequence[RunSpec], jobs: int = 1, executor: Executor | None
                 bar.set_postfix_str(f"{res.name}: {'ok' if res.ok else 'FAILED'}")
     except KeyboardInterrupt as stop:
         signum = getattr(stop, "signum", signal.SIGINT)
-        for fut in futures:
-            fut.cancel()
-        if own:
-            # a terminal's Ctrl-C reached the workers too: let them clean up on their own first
-            with contextlib.suppress(KeyboardInterrupt):
-                wait([f for f in futures if not f.done()], timeout=STOP_GRACE_S)
-            stop_workers(ex)
-        for fut, i in futures.items():     # runs that finished while we were stopping count
-            if i not in results and fut.done() and not fut.cancelled() and fut.exception() is None:
-                results[i] = fut.result()
+        held = _ignore_interrupts()          # a second Ctrl-C must not cut the clean-up short
+        try:
+            for fut in futures:
+                fut.cancel()
+            if own:
+                if signum == signal.SIGINT:
+                    # a terminal's Ctrl-C reached the workers too: let them clean up first
+                    wait([f for f in futures if not f.done()], timeout=STOP_GRACE_S)
+                stop_workers(ex)
+            for fut, i in futures.items():     # runs that finished while we were stopping count
+                if i not in results and fut.done() and not fut.cancelled() and fut.exception() is None:
+                    results[i] = fut.result()
+            if own:
+                ex.shutdown(wait=True, cancel_futures=True)
+        finally:
+            _restore(held)
         rows = [results.get(i) or RunResult(run_name(spec.config), False, None, "interrupted", 0.0)
                 for i, spec in enumerate(specs)]
         raise BatchInterrupted(rows, signum) from None
     finally:
         if bar is not None:
             bar.close()
-        if previous_term is not None:
-            signal.signal(signal.SIGTERM, previous_term)
+        _restore({signal.SIGTERM: previous_term} if previous_term is not None else {})
         if own:
             ex.shutdown(wait=True, cancel_futures=True)
+        for out in {Path(spec.out_dir).expanduser() for spec in specs} if own else ():
+            if out.is_dir():                   # work folders of workers that died
+                _remove_stale_partials(out)
     return [results[i] for i in range(len(specs))]
 
 
 def _raise_on_sigterm():
     """SIGTERM to the batch process stops the batch as Ctrl-C does; returns the old handler
-    (None when not in the main thread, where nothing is changed)."""
-    import threading
+    (None when not in the main thread, or when SIGTERM is ignored: nothing is changed then)."""
     if threading.current_thread() is not threading.main_thread():
+        return None
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_IGN:
         return None
 
     def interrupted(signum, frame):
         raise RunInterrupted("signal SIGTERM", signal.SIGTERM)
 
     return signal.signal(signal.SIGTERM, interrupted)
+
+
+def _ignore_interrupts() -> dict:
+    """Ignore SIGINT and SIGTERM (main thread only); returns the handlers to restore."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+
+def _restore(handlers: dict) -> None:
+    for sig, handler in handlers.items():
+        if handler is not None:
+            signal.signal(sig, handler)
 
 
 def stop_workers(ex: Executor) -> None:

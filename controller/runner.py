@@ -585,7 +585,8 @@ def _finalize(work_dir: Path, final: Path, overwrite: bool) -> None:
 def _interrupts_once() -> Iterator[None]:
     """SIGINT or SIGTERM raises :class:`RunInterrupted` once; later ones are ignored, so that the
     run's clean-up (removing its partial folder) is not itself interrupted, e.g. by the batch's
-    SIGTERM after a Ctrl-C. Only in the main thread of the process; elsewhere (e.g. a dask
+    SIGTERM after a Ctrl-C. A signal the process ignores (``nohup``, a background job) stays
+    ignored. Only in the main thread of the process; elsewhere (e.g. a dask
     worker's thread) nothing changes."""
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -598,8 +599,11 @@ def _interrupts_once() -> Iterator[None]:
         raised.append(signum)
         raise RunInterrupted(f"signal {signal.Signals(signum).name}", signum)
 
-    previous = {sig: signal.signal(sig, interrupted) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous: dict[int, Any] = {}
     try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(sig) not in (signal.SIG_IGN, None):   # ignored stays ignored
+                previous[sig] = signal.signal(sig, interrupted)
         yield
     finally:
         for sig, handler in previous.items():

@@ -355,7 +355,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     state = _OutState(Path(args.out).expanduser().resolve())
     previous_term = None
-    if threading.current_thread() is threading.main_thread():
+    if (threading.current_thread() is threading.main_thread()
+            and signal.getsignal(signal.SIGTERM) is not signal.SIG_IGN):
         def on_term(signum, frame):
             raise _Interrupted()
         previous_term = signal.signal(signal.SIGTERM, on_term)

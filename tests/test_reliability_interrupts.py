@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from controller.batch import check_output_dir
+from controller.staging import PARTIAL_NAME, this_host
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "run_batch.py"
@@ -98,15 +99,72 @@ def test_a_signal_during_a_solve_interrupts_instead_of_failing_the_plan():
 def test_work_folders_of_dead_runs_are_removed_and_live_ones_kept(tmp_path):
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
-    stale = tmp_path / f".flows__none__seed1.partial-{dead.pid}-0123abcd"
-    live = tmp_path / f".flows__none__seed2.partial-{os.getpid()}-89abcdef"
+    host = this_host()
+    stale = tmp_path / f".flows__none__seed1.partial-{host}-{dead.pid}-0123abcd"
+    live = tmp_path / f".flows__none__seed2.partial-{host}-{os.getpid()}-89abcdef"
+    elsewhere = tmp_path / f".flows__none__seed3.partial-{host}x-{dead.pid}-0123abcd"
+    huge = tmp_path / f".flows__none__seed4.partial-{host}-{10 ** 30}-0123abcd"
     other = tmp_path / ".my-notes.partial-x"
-    for folder in (stale, live, other):
+    for folder in (stale, live, elsewhere, huge, other):
         folder.mkdir()
         (folder / "tripinfo.xml").write_text("<tripinfos/>")
     check_output_dir(tmp_path, ["flows__none__seed1"], overwrite=False)
     assert not stale.exists()
-    assert live.is_dir() and other.is_dir()
+    # a live process's, another machine's (a shared file system) and unparsable ones stay
+    assert live.is_dir() and elsewhere.is_dir() and huge.is_dir() and other.is_dir()
+
+
+def _batch_of_three(tmp_path: Path, out: Path, **popen) -> subprocess.Popen:
+    demands = []
+    for name in ("a", "b", "c"):
+        demands.append(tmp_path / f"{name}.rou.xml")
+        shutil.copy(PLATOONS, demands[-1])
+    return subprocess.Popen(
+        [sys.executable, str(SCRIPT), "--scenario", "intersection", "--demand", *map(str, demands),
+         "--method", "none", "--end", "400", "--jobs", "1", "--no-progress", "--out", str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
+
+
+def _first_worker_pid(out: Path) -> int:
+    _wait_for_partial(out)
+    partial = next(p for p in out.iterdir() if ".partial-" in p.name)
+    return int(PARTIAL_NAME.match(partial.name).group(2))
+
+
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM"])
+def test_a_worker_that_dies_or_is_signalled_alone_fails_only_its_run(tmp_path, how):
+    out = tmp_path / "out"
+    proc = _batch_of_three(tmp_path, out)
+    try:
+        os.kill(_first_worker_pid(out), getattr(signal, how))
+        stdout, stderr = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, stdout + stderr
+    assert "Traceback" not in stderr, stderr
+    failed = [ln for ln in stdout.splitlines() if ln.startswith("FAILED")]
+    assert len(failed) == 1 and failed[0].startswith("FAILED a__none__seed1")
+    assert ("worker failed" if how == "SIGKILL" else "interrupted") in failed[0]
+    # the batch went on (a new pool after the crash); the killed run's work folder is gone
+    assert sorted(p.name for p in out.iterdir()) == ["b__none__seed1", "c__none__seed1"]
+
+
+def test_a_batch_started_with_ctrl_c_ignored_runs_through_it(tmp_path):
+    out = tmp_path / "out"
+    # as under nohup or in a script's background job: SIGINT ignored, and so in its workers
+    proc = _batch_of_three(tmp_path, out, start_new_session=True,
+                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        _wait_for_partial(out)
+        os.killpg(proc.pid, signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, stdout + stderr
+    assert sorted(p.name for p in out.iterdir()) == ["a__none__seed1", "b__none__seed1",
+                                                     "c__none__seed1"]
 
 
 def _run_batch(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:

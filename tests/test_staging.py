@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import os
+import signal
 
 import pytest
 
 from controller import staging
-from controller.staging import PARTIAL_NAME, partial_sibling, swap_into_place
+from controller.staging import PARTIAL_NAME, partial_sibling, swap_into_place, this_host
 
 
 def test_partial_sibling_is_hidden_next_to_the_target_and_carries_the_pid(tmp_path):
@@ -15,7 +16,8 @@ def test_partial_sibling_is_hidden_next_to_the_target_and_carries_the_pid(tmp_pa
     tmp = partial_sibling(final)
     assert tmp.is_dir() and tmp.parent == final.parent and not final.exists()
     m = PARTIAL_NAME.match(tmp.name)
-    assert m is not None and int(m.group(1)) == os.getpid() and tmp.name.startswith(".out.")
+    assert m is not None and tmp.name.startswith(".out.")
+    assert m.group(1) == this_host() and int(m.group(2)) == os.getpid()
     assert partial_sibling(final) != tmp         # two writers never share a work folder
 
 
@@ -53,3 +55,26 @@ def test_a_failed_rename_puts_the_old_folder_back(tmp_path, monkeypatch):
         swap_into_place(tmp, final)
     assert (final / "a.csv").read_text() == "old\n" and (tmp / "a.csv").read_text() == "new\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([tmp.name, "s"])
+
+
+def test_a_ctrl_c_between_the_renames_waits_until_both_are_done(tmp_path, monkeypatch):
+    final = tmp_path / "s"
+    final.mkdir()
+    (final / "a.csv").write_text("old\n")
+    tmp = partial_sibling(final)
+    (tmp / "a.csv").write_text("new\n")
+    real = os.replace
+    calls = []
+
+    def interrupted_after_the_first(src, dst):   # Ctrl-C lands right after the old one moved
+        calls.append(src)
+        real(src, dst)
+        if len(calls) == 1:
+            os.kill(os.getpid(), signal.SIGINT)
+    monkeypatch.setattr(staging.os, "replace", interrupted_after_the_first)
+    with pytest.raises(KeyboardInterrupt):
+        swap_into_place(tmp, final)
+    # the interrupt came, but only after the swap: new in place, nothing stranded under .old-*
+    assert len(calls) == 2 and (final / "a.csv").read_text() == "new\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
