@@ -21,12 +21,18 @@ def test_partial_sibling_is_hidden_next_to_the_target_and_carries_the_pid(tmp_pa
     assert partial_sibling(final) != tmp         # two writers never share a work folder
 
 
-def test_swap_into_place_replaces_the_old_folder_and_deletes_it(tmp_path):
+def _old_and_new(tmp_path):
+    """A previous folder ``s`` (a.csv = old) and a new one in its work folder (a.csv = new)."""
     final = tmp_path / "s"
     final.mkdir()
     (final / "a.csv").write_text("old\n")
     tmp = partial_sibling(final)
     (tmp / "a.csv").write_text("new\n")
+    return final, tmp
+
+
+def test_swap_into_place_replaces_the_old_folder_and_deletes_it(tmp_path):
+    final, tmp = _old_and_new(tmp_path)
     swap_into_place(tmp, final)
     assert (final / "a.csv").read_text() == "new\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s"]       # no .old-*, no .partial-*
@@ -37,11 +43,7 @@ def test_swap_into_place_replaces_the_old_folder_and_deletes_it(tmp_path):
 
 
 def test_a_failed_rename_puts_the_old_folder_back(tmp_path, monkeypatch):
-    final = tmp_path / "s"
-    final.mkdir()
-    (final / "a.csv").write_text("old\n")
-    tmp = partial_sibling(final)
-    (tmp / "a.csv").write_text("new\n")
+    final, tmp = _old_and_new(tmp_path)
     real = os.replace
     calls = []
 
@@ -58,11 +60,7 @@ def test_a_failed_rename_puts_the_old_folder_back(tmp_path, monkeypatch):
 
 
 def test_a_ctrl_c_between_the_renames_waits_until_both_are_done(tmp_path, monkeypatch):
-    final = tmp_path / "s"
-    final.mkdir()
-    (final / "a.csv").write_text("old\n")
-    tmp = partial_sibling(final)
-    (tmp / "a.csv").write_text("new\n")
+    final, tmp = _old_and_new(tmp_path)
     real = os.replace
     calls = []
 
