@@ -126,10 +126,15 @@ class Params:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            hint = _NOT_A_MODEL_PARAMETER.get(unknown[0])
-            raise ParameterError(f"{source}: unknown parameter key {unknown[0]!r}"
-                                 + (f" ({hint})" if hint else ""))
+            raise ParameterError(unknown_parameter_message(unknown[0], source))
         return cls(**dict(values))
+
+
+def unknown_parameter_message(key: str, source: str = "parameters") -> str:
+    """The one-line error for a key that is no :class:`Params` field, with a pointer to where a
+    Table 1 entry that is not a model parameter here is set instead."""
+    hint = _NOT_A_MODEL_PARAMETER.get(key)
+    return f"{source}: unknown parameter key {key!r}" + (f" ({hint})" if hint else "")
 
 
 #: Table 1 entries that are not model parameters here, and where they are set instead.

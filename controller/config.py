@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
 
-from cloud_coordinator.params import ParameterError, Params
+from cloud_coordinator.params import ParameterError, Params, unknown_parameter_message
 
 from .errors import ConfigError
 
@@ -235,7 +235,7 @@ def parse_param_overrides(items: list[str] | tuple[str, ...], base: Params,
         if not sep:
             raise ConfigError(f"{source}: expected KEY=VALUE, got {item!r}")
         if key not in known:
-            _unknown_param(key, source)
+            raise ConfigError(unknown_parameter_message(key, source))
         try:
             changes[key] = float(raw)
         except ValueError:
@@ -245,12 +245,3 @@ def parse_param_overrides(items: list[str] | tuple[str, ...], base: Params,
     except ParameterError as exc:
         raise ConfigError(f"{source}: {exc}") from None
 
-
-def _unknown_param(key: str, source: str) -> None:
-    """Raise the error :meth:`Params.from_mapping` gives for an unknown key (with its hint, e.g. where
-    ``cz_length_m``/``dt_s`` are set instead), as a :class:`ConfigError` naming ``source``."""
-    try:
-        Params.from_mapping({key: None}, source=source)
-    except ParameterError as exc:
-        raise ConfigError(_with_source(str(exc), source)) from None
-    raise ConfigError(f"{source}: unknown parameter key {key!r}")  # pragma: no cover (refused above)
