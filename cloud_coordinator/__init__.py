@@ -6,7 +6,7 @@ Public names are re-exported here; see the submodules for details:
 * :mod:`.models` - OV/BLOV (eq. 3-5), CAV double integrator (eq. 6-7), Akcelik fuel
   (eq. 11-12), ``terminal_velocity`` (eq. 13-14);
 * :mod:`.timing` - ``SignalWindow``, ``terminal_time`` (eq. 21-22);
-* :mod:`.platoon` - ``VehicleState``, ``PlatoonSnapshot``, ``form_platoons``;
+* :mod:`.platoon` - ``PlanVehicle``, ``PlatoonSnapshot``, ``form_platoons``;
 * :mod:`.dynamics` / :mod:`.ocp` / :mod:`.solvers` - model, OCP (eq. 8-20) and solver objects;
 * :mod:`.ahead` - ``AheadTrajectory``: the vehicle directly ahead of a lead CAV;
 * :mod:`.coordinator` - ``Coordinator``, ``Plan``, ``Diagnostics``.
@@ -32,7 +32,7 @@ from .platoon import (
     PlatoonFormationError,
     PlatoonSnapshot,
     VehicleKind,
-    VehicleState,
+    PlanVehicle,
     form_platoons,
 )
 from .ahead import AheadTrajectory, AheadTrajectoryError
@@ -53,7 +53,7 @@ __all__ = [
     "blov_acceleration", "cav_derivative", "equilibrium_headway", "equilibrium_speed",
     "krauss_required_gap", "ov_backward", "ov_forward", "terminal_velocity", "tractive_power_kw",
     "SignalWindow", "TerminalTime", "TerminalTimeError", "terminal_time",
-    "PlatoonFormationError", "PlatoonSnapshot", "VehicleKind", "VehicleState", "form_platoons",
+    "PlatoonFormationError", "PlatoonSnapshot", "VehicleKind", "PlanVehicle", "form_platoons",
     "AheadTrajectory", "AheadTrajectoryError", "PlatoonModel", "OcpOptions", "OcpTrajectory", "PlatoonOCP", "SOFT_FAMILIES",
     "FatropBackend", "IpoptBackend", "SolveResult", "SolverOptions", "make_backend",
     "Coordinator", "CoordinatorError", "CoordinatorOptions", "Diagnostics", "Plan", "WarmStart",

@@ -27,7 +27,7 @@ import numpy as np
 
 from .coordinator import Coordinator, CoordinatorOptions
 from .params import Params
-from .platoon import PlatoonSnapshot, VehicleState
+from .platoon import PlatoonSnapshot, PlanVehicle
 from .problems import ProblemFileError, coordinator_for, read_problems, replay, summarise
 from .solvers import SolverOptions
 from .timing import SignalWindow
@@ -39,7 +39,7 @@ def paper_instance(n: int, seed: int, lead_x_m: float = -290.0) -> PlatoonSnapsh
     m = n + 2
     x = lead_x_m - np.concatenate([[0.0], np.cumsum(rng.uniform(19.0, 25.0, m - 1))])
     v = rng.uniform(9.0, 11.0, m)
-    veh = [VehicleState(f"veh{i}", "CAV" if i in (0, m - 1) else "HDV", float(x[i]), float(v[i]))
+    veh = [PlanVehicle(f"veh{i}", "CAV" if i in (0, m - 1) else "HDV", float(x[i]), float(v[i]))
            for i in range(m)]
     return PlatoonSnapshot(veh[0], tuple(veh[1:-1]), veh[-1])
 
@@ -48,7 +48,7 @@ def _advance(plan, snap: PlatoonSnapshot, k: int) -> PlatoonSnapshot:
     """The snapshot at node k of a plan's prediction (as if the plant followed it exactly)."""
     xs = [plan.lead_position[k], *plan.guided_positions[k], plan.trailing_position[k]]
     vs = [plan.lead_speed[k], *plan.guided_speeds[k], plan.trailing_speed[k]]
-    veh = [VehicleState(v.vehicle_id, v.kind, float(x), float(max(s, 0.0)))
+    veh = [PlanVehicle(v.vehicle_id, v.kind, float(x), float(max(s, 0.0)))
            for v, x, s in zip(snap.vehicles, xs, vs)]
     return PlatoonSnapshot(veh[0], tuple(veh[1:-1]), veh[-1])
 

@@ -765,10 +765,6 @@ class PlatoonOCP:
             cache[key] = function.map(count)
         return cache[key]
 
-    @cached_property
-    def n_variables(self) -> int:
-        return self.layout.n_w
-
 
 def _clip(value: float, lower: float, upper: float) -> float:
     """``float(np.clip(value, lower, upper))`` for scalars, without numpy's call overhead."""

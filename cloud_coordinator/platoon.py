@@ -56,7 +56,7 @@ class VehicleKind(str, Enum):
 
 
 @dataclass(frozen=True)
-class VehicleState:
+class PlanVehicle:
     """One vehicle's observed state.
 
     Attributes:
@@ -75,23 +75,23 @@ class VehicleState:
 
     def __post_init__(self) -> None:
         if not isinstance(self.vehicle_id, str) or not self.vehicle_id:
-            raise PlatoonFormationError(f"VehicleState.vehicle_id: must be a non-empty string, got {self.vehicle_id!r}")
+            raise PlatoonFormationError(f"PlanVehicle.vehicle_id: must be a non-empty string, got {self.vehicle_id!r}")
         kind = self.kind
         if isinstance(kind, str) and not isinstance(kind, VehicleKind):
             try:
                 kind = VehicleKind(kind.upper())
             except ValueError:
                 raise PlatoonFormationError(
-                    f"VehicleState.kind of {self.vehicle_id!r}: expected 'CAV' or 'HDV', got {self.kind!r}") from None
+                    f"PlanVehicle.kind of {self.vehicle_id!r}: expected 'CAV' or 'HDV', got {self.kind!r}") from None
             object.__setattr__(self, "kind", kind)
         for name in ("position_m", "speed_mps", "accel_mps2"):
             value = getattr(self, name)
             if not isinstance(value, (int, float, np.floating)) or not math.isfinite(value):
                 raise PlatoonFormationError(
-                    f"VehicleState.{name} of {self.vehicle_id!r}: must be a finite number, got {value!r}")
+                    f"PlanVehicle.{name} of {self.vehicle_id!r}: must be a finite number, got {value!r}")
         if self.speed_mps < 0:
             raise PlatoonFormationError(
-                f"VehicleState.speed_mps of {self.vehicle_id!r}: must be >= 0, got {self.speed_mps!r}")
+                f"PlanVehicle.speed_mps of {self.vehicle_id!r}: must be >= 0, got {self.speed_mps!r}")
 
     @property
     def is_cav(self) -> bool:
@@ -102,9 +102,9 @@ class VehicleState:
 class PlatoonSnapshot:
     """A platoon at one instant: lead CAV, guided vehicles (front to back), optional trailing CAV."""
 
-    lead: VehicleState
-    guided: tuple[VehicleState, ...] = ()
-    trailing: VehicleState | None = None
+    lead: PlanVehicle
+    guided: tuple[PlanVehicle, ...] = ()
+    trailing: PlanVehicle | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "guided", tuple(self.guided))
@@ -123,7 +123,7 @@ class PlatoonSnapshot:
                     f"(x={b}) is ahead of {va.vehicle_id!r} (x={a})")
 
     @property
-    def vehicles(self) -> tuple[VehicleState, ...]:
+    def vehicles(self) -> tuple[PlanVehicle, ...]:
         """All members front to back."""
         tail = (self.trailing,) if self.trailing is not None else ()
         return (self.lead, *self.guided, *tail)
@@ -151,11 +151,11 @@ class PlatoonSnapshot:
         return np.array([v.speed_mps for v in self.vehicles], float)
 
 
-def _check_lane(vehicles: Sequence[VehicleState]) -> None:
+def _check_lane(vehicles: Sequence[PlanVehicle]) -> None:
     seen: set[str] = set()
     for i, v in enumerate(vehicles):
-        if not isinstance(v, VehicleState):
-            raise PlatoonFormationError(f"vehicles[{i}]: expected a VehicleState, got {type(v).__name__}")
+        if not isinstance(v, PlanVehicle):
+            raise PlatoonFormationError(f"vehicles[{i}]: expected a PlanVehicle, got {type(v).__name__}")
         if v.vehicle_id in seen:
             raise PlatoonFormationError(f"vehicles[{i}]: duplicate vehicle id {v.vehicle_id!r}")
         seen.add(v.vehicle_id)
@@ -166,7 +166,7 @@ def _check_lane(vehicles: Sequence[VehicleState]) -> None:
                 f"(x={vehicles[i - 1].position_m})")
 
 
-def form_platoons(vehicles: Iterable[VehicleState], method: str = "1+n+1", *,
+def form_platoons(vehicles: Iterable[PlanVehicle], method: str = "1+n+1", *,
                   max_guided: int = 20, min_guided: int = 0, max_gap_m: float = GUIDANCE_RANGE_M,
                   stop_line_m: float = 0.0) -> list[PlatoonSnapshot]:
     """Form platoons from one lane's vehicles, ordered front to back (see module docstring).
@@ -200,7 +200,7 @@ def form_platoons(vehicles: Iterable[VehicleState], method: str = "1+n+1", *,
             i += 1
             continue
         lead = lane[i]
-        guided: list[VehicleState] = []
+        guided: list[PlanVehicle] = []
         trailing = None
         j = i + 1
         while j < len(lane):

@@ -45,7 +45,7 @@ from .ahead import AheadTrajectory
 from .coordinator import Coordinator, CoordinatorOptions, Plan
 from .ocp import OcpOptions
 from .params import Params
-from .platoon import PlatoonSnapshot, VehicleState
+from .platoon import PlatoonSnapshot, PlanVehicle
 from .solvers import SolverOptions
 from .timing import SignalWindow
 
@@ -124,13 +124,13 @@ class PlanProblem:
                    dict(d.get("recorded") or {}))
 
 
-def _vehicle_dict(v: VehicleState) -> dict[str, Any]:
+def _vehicle_dict(v: PlanVehicle) -> dict[str, Any]:
     return {"vehicle_id": v.vehicle_id, "kind": v.kind.value, "position_m": float(v.position_m),
             "speed_mps": float(v.speed_mps), "accel_mps2": float(v.accel_mps2)}
 
 
-def _vehicle(d: Mapping[str, Any]) -> VehicleState:
-    return VehicleState(d["vehicle_id"], d["kind"], float(d["position_m"]), float(d["speed_mps"]),
+def _vehicle(d: Mapping[str, Any]) -> PlanVehicle:
+    return PlanVehicle(d["vehicle_id"], d["kind"], float(d["position_m"]), float(d["speed_mps"]),
                         float(d.get("accel_mps2", 0.0)))
 
 

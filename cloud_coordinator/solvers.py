@@ -15,7 +15,7 @@ import signal
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -87,13 +87,6 @@ class SolveResult:
     wall_time_s: float
     solver_wall_time_s: float
     warm_started: bool
-
-
-class OcpSolver(Protocol):
-    def solve(self, x_init: np.ndarray, horizon_s: float, v_star_mps: float,
-              w0: np.ndarray, lam_x0: np.ndarray | None = None,
-              lam_g0: np.ndarray | None = None, *,
-              ahead: tuple[np.ndarray, np.ndarray] | None = None) -> SolveResult: ...
 
 
 class IpoptBackend:

@@ -1,21 +1,19 @@
-"""SUMO side of the '1+n+1' mixed-platoon tool: snapshot, BLOV for HDVs, methods, plug-in, runs.
+"""SUMO side of the '1+n+1' mixed-platoon tool: what a user's own simulation loop imports.
 
-Importing the package has no side effects (libsumo is imported only when a run starts).
+The per-step face: :class:`ControllerListener` (a ``traci.StepListener`` plug-in), the
+:class:`Method` base and its registry, and the per-step :class:`Snapshot`. Single runs and batches
+live in :mod:`controller.runs`, reports and studies in :mod:`controller.analysis`; neither is
+imported here. Importing the package has no side effects (libsumo is imported only when a run starts).
 """
 
-from .actuator import Actuator
-from .config import RunConfig
-from .errors import ConfigError, ControllerError, InputError, OutputError, SimulationError
-from .methods import Method, MethodContext, available_methods, get_method, register_method
-from .plugin import ControllerListener
-from .runner import RunResult, RunSpec, execute_run, run_one
-from .signal import LinkTiming, link_timing, vehicle_link_timing, walk_link_timing
-from .snapshot import Snapshot, SnapshotReader, VehicleState, ZoneLayout
+from controller.actuator import Actuator
+from controller.errors import ConfigError, ControllerError, InputError, OutputError, SimulationError
+from controller.methods import Method, MethodContext, available_methods, get_method, register_method
+from controller.plugin import ControllerListener
+from controller.snapshot import Snapshot, SnapshotReader, SnapshotVehicle, ZoneLayout
 
 __all__ = [
-    "Actuator", "ConfigError", "ControllerError", "ControllerListener", "InputError", "LinkTiming",
-    "Method", "MethodContext", "OutputError", "RunConfig", "SimulationError", "Snapshot",
-    "SnapshotReader", "VehicleState", "ZoneLayout", "available_methods", "get_method", "link_timing",
-    "register_method", "vehicle_link_timing", "walk_link_timing", "RunSpec", "RunResult", "run_one",
-    "execute_run",
+    "Actuator", "ConfigError", "ControllerError", "ControllerListener", "InputError", "Method",
+    "MethodContext", "OutputError", "SimulationError", "Snapshot", "SnapshotReader", "SnapshotVehicle",
+    "ZoneLayout", "available_methods", "get_method", "register_method",
 ]

@@ -12,7 +12,7 @@ import logging
 from collections import Counter
 from typing import Any, NamedTuple
 
-from .snapshot import Snapshot
+from controller.snapshot import Snapshot
 
 __all__ = ["Actuator", "CommandOutcome", "SAFE_SPEED_MODE"]
 

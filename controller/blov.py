@@ -25,8 +25,8 @@ from cloud_coordinator.models import blov_acceleration
 from cloud_coordinator.params import Params
 
 if TYPE_CHECKING:
-    from .actuator import Actuator
-    from .snapshot import Snapshot
+    from controller.actuator import Actuator
+    from controller.snapshot import Snapshot
 
 __all__ = ["headway_from_leader_gap", "headway_from_follower_gap", "blov_speed_commands", "BlovDriver",
            "BLOV_SOURCE"]

@@ -41,7 +41,7 @@ from collections import deque
 from dataclasses import dataclass, fields, replace
 from typing import Any, Mapping
 
-from .errors import ConfigError
+from controller.errors import ConfigError
 
 __all__ = ["FaultSpec", "FaultInjector", "GuardedActuator", "parse_faults"]
 

@@ -26,12 +26,12 @@ import traci
 
 from cloud_coordinator.params import Params
 
-from .actuator import Actuator
-from .blov import BLOV_SOURCE, BlovDriver
-from .methods import Method, MethodContext, create_method
-from .recorder import Recorder
-from .signal import vehicle_green_windows, vehicle_link_timing
-from .snapshot import Snapshot, SnapshotReader, ZoneLayout
+from controller.actuator import Actuator
+from controller.blov import BLOV_SOURCE, BlovDriver
+from controller.methods import Method, MethodContext, create_method
+from controller.recorder import Recorder
+from controller.signal import vehicle_green_windows
+from controller.snapshot import Snapshot, SnapshotReader, ZoneLayout
 
 __all__ = ["ControllerListener", "SUMO_DEFAULT_LANE_CHANGE_MODE"]
 
@@ -93,7 +93,7 @@ class ControllerListener(traci.StepListener):
         self._started = False
         self.snapshot: Snapshot | None = None
         self.steps = 0
-        from .faults import FaultInjector, parse_faults
+        from controller.faults import FaultInjector, parse_faults
         spec = parse_faults(faults)
         self.faults = FaultInjector(sim, spec) if spec is not None else None
 
@@ -109,7 +109,6 @@ class ControllerListener(traci.StepListener):
                                      self._idle_speed)
         tls = self.layout.tls_id
         context = MethodContext(self.params, self.layout, self.reader.step_length_s,
-                                lambda vid: vehicle_link_timing(self.sim, vid, tls),
                                 lambda vid: vehicle_green_windows(self.sim, vid, tls),
                                 output_dir=self.output_dir)
         self.method.on_start(context)

@@ -27,8 +27,8 @@ import numpy as np
 from cloud_coordinator.models import akcelik_fuel_rate
 from cloud_coordinator.params import Params
 
-from .signal import GREEN_STATES
-from .snapshot import CZ, Snapshot
+from controller.signal import GREEN_STATES
+from controller.snapshot import CZ, Snapshot
 
 __all__ = ["VehicleRecord", "Recorder"]
 

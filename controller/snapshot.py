@@ -1,7 +1,7 @@
 """One read of SUMO per step into a plain, immutable :class:`Snapshot`.
 
 :class:`SnapshotReader` sets up TraCI subscriptions once (each vehicle when a zone detector first lists
-it, the zone detectors, the controlled traffic light) and turns their results into :class:`VehicleState` tuples. Methods, the
+it, the zone detectors, the controlled traffic light) and turns their results into :class:`SnapshotVehicle` tuples. Methods, the
 BLOV driver and the recorder read the snapshot, never the simulator, so a step costs one batch of
 subscription reads.
 
@@ -22,9 +22,9 @@ from typing import Any, Iterable, Mapping, NamedTuple
 
 import traci.constants as tc
 
-from .errors import InputError
+from controller.errors import InputError
 
-__all__ = ["CAV", "HDV", "OZ", "CZ", "MZ", "KIND_PARAM", "VehicleState", "Snapshot", "ZoneSpec",
+__all__ = ["CAV", "HDV", "OZ", "CZ", "MZ", "KIND_PARAM", "SnapshotVehicle", "Snapshot", "ZoneSpec",
            "ZoneLayout", "SnapshotReader", "kind_of_type"]
 
 log = logging.getLogger(__name__)
@@ -42,7 +42,7 @@ _VEHICLE_VARS = (tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_LANE_ID, tc.VAR_LANEP
 _SIM_VARS = (tc.VAR_DEPARTED_VEHICLES_IDS, tc.VAR_ARRIVED_VEHICLES_IDS, tc.VAR_TIME)
 
 
-class VehicleState(NamedTuple):
+class SnapshotVehicle(NamedTuple):
     """State of one vehicle after a simulation step (SI units)."""
 
     id: str
@@ -79,7 +79,7 @@ class Snapshot:
 
     time_s: float
     step_length_s: float
-    vehicles: Mapping[str, VehicleState]
+    vehicles: Mapping[str, SnapshotVehicle]
     departed: tuple[str, ...]
     arrived: tuple[str, ...]
     tls_id: str
@@ -88,11 +88,11 @@ class Snapshot:
     zone_members: Mapping[tuple[str, str], tuple[str, ...]]
     """(zone, approach lane) -> vehicle ids in that detector, as SUMO lists them."""
 
-    def in_zone(self, zone: str) -> list[VehicleState]:
+    def in_zone(self, zone: str) -> list[SnapshotVehicle]:
         """Vehicles whose zone is ``zone`` (``OZ``, ``CZ``, ``MZ``)."""
         return [v for v in self.vehicles.values() if v.zone == zone]
 
-    def approach_vehicles(self, approach: str, zones: tuple[str, ...] = ("CZ", "OZ")) -> list[VehicleState]:
+    def approach_vehicles(self, approach: str, zones: tuple[str, ...] = ("CZ", "OZ")) -> list[SnapshotVehicle]:
         """Vehicles of one approach lane in these zones, nearest to the stop line first.
 
         The order of a platoon: element 0 is the candidate lead vehicle, the followers come next.
@@ -377,10 +377,10 @@ class SnapshotReader:
         nan = math.nan
         k_lane, k_pos, k_lead, k_fol = tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_LEADER, tc.VAR_FOLLOWER
         k_speed, k_acc = tc.VAR_SPEED, tc.VAR_ACCELERATION
-        vehicles: dict[str, VehicleState] = {}
+        vehicles: dict[str, SnapshotVehicle] = {}
         drop: list[str] = []
         make = tuple.__new__
-        vs_cls = VehicleState
+        vs_cls = SnapshotVehicle
         no_zone = ("", "")
         for vid, r in vres.items():
             if vid not in subscribed:

@@ -27,7 +27,7 @@ The particle swarm (the paper's solver family; own implementation, cloud_coordin
 optimises the same control sequence with penalties for ``--pso-budget`` seconds on the seed-0
 instance of each n at the 25 s horizon (or the first horizon given).
 
-Simulation (``controller.simbench``; skipped with ``--no-sim``): simulated seconds per wall
+Simulation (``controller.analysis.simbench``; skipped with ``--no-sim``): simulated seconds per wall
 second of a four-approach steady flow (500 veh/h per approach, MPR 0.5; one hour, 120 s with
 ``--quick``) at 0.1 s steps for plain SUMO (same command line, no controller) and for ``none``,
 ``1+n``, ``1+n+1``, ``1+n+1`` with a 2 s receding horizon, and ``1+n+1`` with the 2 s check
@@ -67,7 +67,7 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from controller.simbench import SIM_METHODS  # noqa: E402  (light: no SUMO import)
+from controller.analysis.simbench import SIM_METHODS  # noqa: E402  (light: no SUMO import)
 
 SCHEMA = 1
 
@@ -229,11 +229,11 @@ def _instance(n: int, seed: int, horizon: float):
 
 
 def _advance(plan, snap, k: int):
-    from cloud_coordinator import PlatoonSnapshot, VehicleState
+    from cloud_coordinator import PlatoonSnapshot, PlanVehicle
 
     xs = [plan.lead_position[k], *plan.guided_positions[k], plan.trailing_position[k]]
     vs = [plan.lead_speed[k], *plan.guided_speeds[k], plan.trailing_speed[k]]
-    veh = [VehicleState(v.vehicle_id, v.kind, float(x), float(max(s, 0.0)))
+    veh = [PlanVehicle(v.vehicle_id, v.kind, float(x), float(max(s, 0.0)))
            for v, x, s in zip(snap.vehicles, xs, vs)]
     return PlatoonSnapshot(veh[0], tuple(veh[1:-1]), veh[-1])
 
@@ -434,8 +434,8 @@ def print_tables(ocp_rows: list[dict], pso_rows: list[dict]) -> None:
 
 
 def run_sim(args: argparse.Namespace, log: logging.Logger) -> tuple[dict, dict]:
-    """Throughput against plain SUMO, peak memory and batch scaling (controller.simbench)."""
-    from controller.simbench import batch_scaling, simulation_throughput
+    """Throughput against plain SUMO, peak memory and batch scaling (controller.analysis.simbench)."""
+    from controller.analysis.simbench import batch_scaling, simulation_throughput
     end = args.sim_end if args.sim_end is not None else (120.0 if args.quick else 3600.0)
     log.info("simulation throughput, %.0f s of demand", end)
     sim = simulation_throughput(end_s=end, methods=tuple(args.sim_methods or SIM_METHODS))

@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
-    from controller.reporting import ReportError, ReportOptions, write_report
+    from controller.analysis.report import ReportError, ReportOptions, write_report
 
     options = ReportOptions(cycle=args.cycle, window=tuple(args.window) if args.window else None,
                             approach=args.approach, seed=args.seed, html=not args.no_html,

@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     from controller.errors import ControllerError
-    from controller.experiments import ExperimentSizes, reanalyse, reproduce
+    from controller.analysis.paper import ExperimentSizes, reanalyse, reproduce
     from sumo_scenarios.errors import ScenarioError
 
     changes = {}

@@ -63,10 +63,11 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
-    from controller.batch import BatchInterrupted, build_specs, check_output_dir, format_summary, run_batch
-    from controller.config import config_from_mapping, load_config_file, parse_param_overrides
+    from controller.runs.batch import BatchInterrupted, build_specs, check_output_dir, format_summary, run_batch
+    from controller.runs.config import config_from_mapping, load_config_file, parse_param_overrides
     from controller.errors import ConfigError, ControllerError
-    from controller.runner import check_scenario, resolve_scenario_path, run_name
+    from controller.runs.runner import run_name
+    from controller.runs.scenario import check_scenario, resolve_scenario_path
 
     out = Path(args.out).expanduser()
     out_existed = out.exists()
@@ -144,8 +145,8 @@ def _remove_if_created(out: Path, existed: bool) -> None:
 
 
 def _dask_executor(args: argparse.Namespace, specs: list):
-    """A connected :class:`controller.distributed.DaskRunExecutor` with every run's inputs packed."""
-    from controller.distributed import DEFAULT_MAX_INPUT_MB, DaskRunExecutor
+    """A connected :class:`controller.runs.dask_executor.DaskRunExecutor` with every run's inputs packed."""
+    from controller.runs.dask_executor import DEFAULT_MAX_INPUT_MB, DaskRunExecutor
     from controller.errors import ControllerError
     if args.jobs != 1:
         logging.getLogger("run_batch").info("--jobs is ignored with --executor dask: the workers' threads "

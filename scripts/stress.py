@@ -6,7 +6,7 @@
 Builds the four-arm intersection once per CZ length (``sumo_scenarios.build.build_scenario``, OZ
 ``--oz-length`` m, approach = CZ + OZ + 100 m), writes seeded flow demands
 (``sumo_scenarios.demand.flow_demand``, veh/h per approach = per lane), runs every sampled combination
-with the methods none / 1+n / 1+n+1 / glosa through ``controller.batch.run_batch`` and writes
+with the methods none / 1+n / 1+n+1 / glosa through ``controller.runs.batch.run_batch`` and writes
 ``stress.csv`` and ``stress.md`` (collisions, teleports, emergency braking and stops from SUMO's
 statistic-output with collision checks on, safety interventions = steps where SUMO overrode one of our
 speed commands, solver failures and fallbacks) into ``--out``. Each controlled run is compared with the
@@ -191,9 +191,9 @@ def _prepare_out(out: Path, overwrite: bool) -> bool:
 
 
 def _make_partial(out: Path) -> Path:
-    """The hidden sibling the sweep writes into (:mod:`controller.staging`)."""
+    """The hidden sibling the sweep writes into (:mod:`controller.runs.staging`)."""
     from controller.errors import OutputError
-    from controller.staging import partial_sibling
+    from controller.runs.staging import partial_sibling
     try:
         return partial_sibling(out)
     except OSError as exc:
@@ -376,12 +376,12 @@ def _sweep(args: argparse.Namespace, argv: list[str], state: _OutState) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     from cloud_coordinator.params import Params
-    from controller.batch import local_executor, run_batch, stop_workers
-    from controller.staging import swap_into_place
-    from controller.config import RunConfig
+    from controller.runs.batch import local_executor, run_batch, stop_workers
+    from controller.runs.staging import swap_into_place
+    from controller.runs.config import RunConfig
     from controller.errors import ConfigError, ControllerError
     from controller.methods import get_method
-    from controller.runner import RunResult, RunSpec, run_name
+    from controller.runs.runner import RunResult, RunSpec, run_name
     from sumo_scenarios import ScenarioError
 
     t0 = time.monotonic()

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from ._io import fmt
 from .errors import ScenarioError
+from .sumocfg import sumo_binary
 
 __all__ = ["BuildOptions", "build_scenario", "sumo_binary", "main", "APPROACHES", "SCENARIO_FILES"]
 
@@ -42,20 +43,6 @@ _OPPOSITE = {"N": "S", "S": "N", "E": "W", "W": "E"}
 _RIGHT_OF = {"N": "W", "E": "N", "S": "E", "W": "S"}
 _LEFT_OF = {"N": "E", "E": "S", "S": "W", "W": "N"}
 TLS_ID = "C"
-
-
-def sumo_binary(name: str) -> str:
-    """Path of a SUMO binary (``netconvert``, ``sumo``) from the eclipse-sumo package."""
-    try:
-        import sumo  # the eclipse-sumo wheel
-    except ImportError as exc:  # pragma: no cover - environment problem
-        raise ScenarioError(f"eclipse-sumo is not installed, cannot find '{name}' ({exc})") from None
-    exe = Path(sumo.SUMO_HOME) / "bin" / name
-    if os.name == "nt":
-        exe = exe.with_suffix(".exe")
-    if not exe.is_file():
-        raise ScenarioError(f"{exe}: SUMO binary '{name}' not found")
-    return str(exe)
 
 
 @dataclass(frozen=True)

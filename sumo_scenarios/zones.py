@@ -23,7 +23,6 @@ import xml.parsers.expat
 import xml.sax
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Iterable
 from xml.sax.saxutils import quoteattr
 
 from ._io import _umask, fmt
@@ -379,10 +378,3 @@ def load_zones(json_file: str | Path) -> ZoneSet:
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise ScenarioError(f"{path}: missing or invalid field {exc}") from None
-
-
-def iter_zone_lanes(zoneset: ZoneSet) -> Iterable[str]:
-    """Every lane covered by some zone."""
-    for zone in zoneset.zones:
-        yield from zone.oz_lanes
-        yield from zone.cz_lanes

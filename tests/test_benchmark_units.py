@@ -32,7 +32,7 @@ def test_growth_exponent_needs_two_sizes_and_skips_missing_times(benchmark):
 
 
 def test_solve_time_summary_counts_missed_deadlines():
-    from controller.simbench import solve_time_summary
+    from controller.analysis.simbench import solve_time_summary
 
     s = solve_time_summary([10.0, 50.0, 100.0, 150.0, 2000.0])
     assert s["count"] == 5 and s["median_ms"] == 100.0 and s["max_ms"] == 2000.0

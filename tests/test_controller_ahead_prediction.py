@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from cloud_coordinator import AheadTrajectory
-from controller.platoon_control import NEWELL_WAVE_TIME_S, _free_vehicle_prediction
+from controller.methods.prediction import NEWELL_WAVE_TIME_S, free_vehicle_prediction
 
 GREEN_S = 30.0
 V_TARGET = 11.6
@@ -17,7 +17,7 @@ def _queue(starts: list[tuple[float, float]], spacing_m: float = 7.5):
     """Predict vehicles (x0, v0) front to back, each behind the prediction of the one ahead."""
     preds, leader = [], None
     for i, (x0, v0) in enumerate(starts):
-        t, x, v = _free_vehicle_prediction(0.0, x0, v0, GREEN_S, V_TARGET, 150.0,
+        t, x, v = free_vehicle_prediction(0.0, x0, v0, GREEN_S, V_TARGET, 150.0,
                                            leader=leader, spacing_m=spacing_m)
         preds.append((t, x, v))
         leader = AheadTrajectory(f"v{i}", t, x, v, 5.0)
@@ -32,7 +32,7 @@ def test_a_queue_at_the_red_is_predicted_as_a_queue():
     assert stops == pytest.approx([-0.5, -8.0, -15.5])
     assert all(float(v[k]) == 0.0 for _, _, v in preds)
     # without the leader the second vehicle would be predicted at the line, inside the first
-    _, x_alone, _ = _free_vehicle_prediction(0.0, -65.0, 10.0, GREEN_S, V_TARGET, 150.0)
+    _, x_alone, _ = free_vehicle_prediction(0.0, -65.0, 10.0, GREEN_S, V_TARGET, 150.0)
     assert x_alone[k] == pytest.approx(-0.5)
 
 

@@ -6,10 +6,11 @@ from pathlib import Path
 import pytest
 
 from cloud_coordinator.params import Params
-from controller.config import RunConfig, config_from_mapping, load_config_file, parse_param_overrides
+from controller.runs.config import RunConfig, config_from_mapping, load_config_file, parse_param_overrides
 from controller.errors import ConfigError, InputError
 from controller.methods import Method, available_methods, create_method, get_method, register_method
-from controller.runner import run_name, validate_demand
+from controller.runs.runner import run_name
+from controller.runs.scenario import validate_demand
 
 EDGES = {"N2C", "C2S", "E2C", "C2W"}
 

@@ -41,7 +41,7 @@ def _simulate_and_check(cfg: str, routes: str, zones: str, end_s: float) -> dict
     from cloud_coordinator.models import blov_acceleration
     from cloud_coordinator.params import Params
     from controller import ControllerListener
-    from controller.signal import vehicle_link_timing
+    from controller.signal import vehicle_green_windows
 
     params = Params()
     traci.start([f"{sumo.SUMO_HOME}/bin/sumo", "-c", cfg, "--route-files", routes, "--step-length", "0.1",
@@ -54,23 +54,24 @@ def _simulate_and_check(cfg: str, routes: str, zones: str, end_s: float) -> dict
     max_err = 0.0
     headway_err = 0.0
     dt = 0.1
-    timings = []           # LinkTiming of CZ vehicles, checked against the signal state later
+    timings = []           # (now, link, green start, red start) of CZ vehicles, checked later
     signal_checks = signal_bad = 0
     while traci.simulation.getTime() < end_s - 1e-6:
         traci.simulationStep()
         now = traci.simulation.getTime()
         if round(now * 10) % 97 == 0:
             for st in listener.snapshot.in_zone("CZ")[:3]:
-                timing = vehicle_link_timing(traci, st.id, "C")
-                if timing is not None:
-                    assert timing.green_start_s <= timing.red_start_s
-                    timings.append(timing)
-        for timing in timings:
-            state = traci.trafficlight.getRedYellowGreenState("C")[timing.link_index]
-            if timing.green_start_s + 1e-6 < now < timing.red_start_s - 1e-6:
+                info = vehicle_green_windows(traci, st.id, "C", count=1)
+                if info is not None:
+                    green_start, red_start = info.windows[0]
+                    assert info.now_s <= green_start <= red_start
+                    timings.append((info.now_s, info.link_index, green_start, red_start))
+        for asked_s, link, green_start, red_start in timings:
+            state = traci.trafficlight.getRedYellowGreenState("C")[link]
+            if green_start + 1e-6 < now < red_start - 1e-6:
                 signal_checks += 1
                 signal_bad += state not in "Gg"
-            elif timing.now_s < now < timing.green_start_s - 1e-6:
+            elif asked_s < now < green_start - 1e-6:
                 signal_checks += 1
                 signal_bad += state in "Gg"
         collisions += traci.simulation.getCollidingVehiclesNumber()
@@ -157,8 +158,8 @@ def test_headways_are_front_bumper_differences(sim_result):
 
 
 def _run_to_folder(cfg: dict, out: str) -> str:
-    from controller.config import RunConfig
-    from controller.runner import RunSpec, run_one
+    from controller.runs.config import RunConfig
+    from controller.runs.runner import RunSpec, run_one
     return str(run_one(RunSpec(RunConfig(**cfg), out, trace=True)))
 
 

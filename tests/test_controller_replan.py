@@ -13,7 +13,7 @@ from cloud_coordinator import Params
 from cloud_coordinator.coordinator import Plan
 from controller.errors import ConfigError
 from controller.methods import create_method
-from controller.platoon_control import plan_state_at
+from controller.methods.prediction import plan_state_at
 
 
 def _plan(accel_mps2: float = 0.8) -> Plan:

@@ -131,9 +131,9 @@ def test_smaller_cost_scale_converges_a_lone_cav_plan(x0_m, v0_mps, green_s):
     """IPOPT's tolerances apply to J / cost_scale: with cost_scale = 10 a lone CAV's plan is within
     0.1 % of a tol = 1e-9 re-solve (the L1 slack penalty, which only holds interior-point slacks of
     about 1e-7, is left out of the comparison)."""
-    from cloud_coordinator.platoon import PlatoonSnapshot, VehicleState
+    from cloud_coordinator.platoon import PlatoonSnapshot, PlanVehicle
 
-    snap = PlatoonSnapshot(VehicleState("cav", "CAV", x0_m, v0_mps), (), None)
+    snap = PlatoonSnapshot(PlanVehicle("cav", "CAV", x0_m, v0_mps), (), None)
     signal = SignalWindow(green_s, green_s + 30.0, 90.0)
 
     def cost(cost_scale, tol):

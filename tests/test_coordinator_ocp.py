@@ -5,7 +5,7 @@ import pytest
 
 from cloud_coordinator import (
     Coordinator, CoordinatorOptions, Params, PlatoonSnapshot, SignalWindow, SolverOptions,
-    VehicleState, blov_acceleration,
+    PlanVehicle, blov_acceleration,
 )
 from cloud_coordinator.benchmark import paper_instance
 from cloud_coordinator.dynamics import PlatoonModel
@@ -162,7 +162,7 @@ def test_warm_start_resolve(coord, plans):
     veh = snap.vehicles
     pred = predicted(plan)
     m = len(veh)
-    moved = [VehicleState(v.vehicle_id, v.kind, float(pred[k, i]), float(max(pred[k, m + i], 0.0)))
+    moved = [PlanVehicle(v.vehicle_id, v.kind, float(pred[k, i]), float(max(pred[k, m + i], 0.0)))
              for i, v in enumerate(veh)]
     snap2 = PlatoonSnapshot(moved[0], tuple(moved[1:-1]), moved[-1])
     t_now = float(plan.t_grid[k])
@@ -192,8 +192,8 @@ def test_commanded_speed(plans):
 
 def test_infeasible_instance_gives_flagged_fallback():
     # 10 m before a red line at 15 m/s: with a_min = -6 it cannot stop before the line (19).
-    veh = [VehicleState("lead", "CAV", -10.0, 15.0), VehicleState("h1", "HDV", -32.0, 14.0),
-           VehicleState("tail", "CAV", -54.0, 14.0)]
+    veh = [PlanVehicle("lead", "CAV", -10.0, 15.0), PlanVehicle("h1", "HDV", -32.0, 14.0),
+           PlanVehicle("tail", "CAV", -54.0, 14.0)]
     snap = PlatoonSnapshot(veh[0], (veh[1],), veh[2])
     c = Coordinator(PRM, "1+n+1", CoordinatorOptions(time_budget_s=5.0,
                                                      solver=SolverOptions(max_iter=100)))
@@ -212,7 +212,7 @@ def test_bad_timing_never_raises(coord):
     snap = instance(0)
     plan = coord.plan(snap, SignalWindow(10.0, 12.0), 0.0)   # unreachable window, no cycle
     assert plan.fallback and "cycle_s" in plan.diagnostics.fallback_reason
-    past = PlatoonSnapshot(VehicleState("a", "CAV", 2.0, 10.0), (), VehicleState("b", "CAV", -20.0, 10.0))
+    past = PlatoonSnapshot(PlanVehicle("a", "CAV", 2.0, 10.0), (), PlanVehicle("b", "CAV", -20.0, 10.0))
     plan = coord.plan(past, SIGNAL, 0.0)
     assert plan.fallback and plan.diagnostics.fallback_reason
 

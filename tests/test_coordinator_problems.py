@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from cloud_coordinator import AheadTrajectory, Coordinator, CoordinatorOptions, Params, SignalWindow
-from cloud_coordinator.platoon import PlatoonSnapshot, VehicleState
+from cloud_coordinator.platoon import PlatoonSnapshot, PlanVehicle
 from cloud_coordinator.problems import (
     PlanProblem,
     ProblemFileError,
@@ -30,9 +30,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _snapshot(n: int, trailing: bool, x0: float = -250.0) -> PlatoonSnapshot:
-    lead = VehicleState("lead", "CAV", x0, 11.0, 0.25)
-    guided = tuple(VehicleState(f"h{i}", "HDV", x0 - 22.0 * (i + 1), 10.5) for i in range(n))
-    tail = VehicleState("tail", "CAV", x0 - 22.0 * (n + 1), 10.0) if trailing else None
+    lead = PlanVehicle("lead", "CAV", x0, 11.0, 0.25)
+    guided = tuple(PlanVehicle(f"h{i}", "HDV", x0 - 22.0 * (i + 1), 10.5) for i in range(n))
+    tail = PlanVehicle("tail", "CAV", x0 - 22.0 * (n + 1), 10.0) if trailing else None
     return PlatoonSnapshot(lead, guided, tail)
 
 

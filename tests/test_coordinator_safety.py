@@ -6,7 +6,7 @@ import pytest
 
 from cloud_coordinator import (
     AheadTrajectory, AheadTrajectoryError, Coordinator, CoordinatorError, CoordinatorOptions,
-    Params, PlatoonSnapshot, SignalWindow, SolverOptions, VehicleState, krauss_required_gap,
+    Params, PlatoonSnapshot, SignalWindow, SolverOptions, PlanVehicle, krauss_required_gap,
 )
 
 PRM = Params()
@@ -24,8 +24,8 @@ def slow_then_fast_ahead(vehicle_id="ahead"):
 
 
 def small_platoon():
-    veh = [VehicleState("lead", "CAV", -290.0, 12.0), VehicleState("h1", "HDV", -311.0, 11.0),
-           VehicleState("tail", "CAV", -331.0, 11.0)]
+    veh = [PlanVehicle("lead", "CAV", -290.0, 12.0), PlanVehicle("h1", "HDV", -311.0, 11.0),
+           PlanVehicle("tail", "CAV", -331.0, 11.0)]
     return PlatoonSnapshot(veh[0], (veh[1],), veh[2])
 
 
@@ -159,8 +159,8 @@ def test_bad_ahead_type_raises(coord):
 def test_fallback_lead_brakes_for_a_stopped_vehicle_ahead(coord):
     # horizon too short (20 m at the cap speed, 1.5 s) -> fallback; a stopped vehicle 10 m
     # ahead makes the lead brake harder than the stop-line law alone (1 m before the line)
-    snap = PlatoonSnapshot(VehicleState("lead", "CAV", -20.0, 12.0), (),
-                           VehicleState("tail", "CAV", -40.0, 12.0))
+    snap = PlatoonSnapshot(PlanVehicle("lead", "CAV", -20.0, 12.0), (),
+                           PlanVehicle("tail", "CAV", -40.0, 12.0))
     window = SignalWindow(1.0, 31.0, 60.0)
     stopped = AheadTrajectory.constant_speed("stopped", 0.0, -5.0, 0.0)
     base = coord.plan(snap, window, 0.0)

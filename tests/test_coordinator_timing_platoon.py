@@ -4,7 +4,7 @@ import pytest
 
 from cloud_coordinator import (
     Params, PlatoonFormationError, PlatoonSnapshot, SignalWindow, TerminalTimeError,
-    VehicleState, form_platoons, terminal_time,
+    PlanVehicle, form_platoons, terminal_time,
 )
 from cloud_coordinator.models import ov_forward
 from cloud_coordinator.platoon import GUIDANCE_RANGE_M
@@ -77,7 +77,7 @@ def test_signal_window_validation():
 
 def lane(spec, start=-10.0, headway=22.0):
     """'HCHHC' -> vehicles front to back, ids H0, C1, ... (kind letter + index)."""
-    return [VehicleState(f"{k}{i}", "CAV" if k == "C" else "HDV", start - i * headway, 10.0)
+    return [PlanVehicle(f"{k}{i}", "CAV" if k == "C" else "HDV", start - i * headway, 10.0)
             for i, k in enumerate(spec)]
 
 
@@ -127,13 +127,13 @@ def test_max_guided_cav_right_after_cut_still_trails():
 
 
 def test_gap_out_of_range_ends_platoon():
-    veh = lane("CH") + [VehicleState("C9", "CAV", -400.0, 10.0)]
+    veh = lane("CH") + [PlanVehicle("C9", "CAV", -400.0, 10.0)]
     pls = form_platoons(veh, max_gap_m=100.0)
     assert [ids(p) for p in pls] == [(["C0"], ["H1"], None), (["C9"], [], None)]
 
 
 def test_vehicles_past_stop_line_ignored():
-    veh = [VehicleState("C0", "CAV", 3.0, 10.0)] + lane("HCH", start=-5.0)
+    veh = [PlanVehicle("C0", "CAV", 3.0, 10.0)] + lane("HCH", start=-5.0)
     pls = form_platoons(veh)
     assert [ids(p) for p in pls] == [(["C1"], ["H2"], None)]
 
@@ -150,19 +150,19 @@ def test_bad_lane_orders():
 
 def test_vehicle_state_validation():
     with pytest.raises(PlatoonFormationError, match="speed_mps"):
-        VehicleState("a", "HDV", -5.0, -1.0)
+        PlanVehicle("a", "HDV", -5.0, -1.0)
     with pytest.raises(PlatoonFormationError, match="position_m"):
-        VehicleState("a", "HDV", float("nan"), 1.0)
+        PlanVehicle("a", "HDV", float("nan"), 1.0)
     with pytest.raises(PlatoonFormationError, match="kind"):
-        VehicleState("a", "truck", -5.0, 1.0)
+        PlanVehicle("a", "truck", -5.0, 1.0)
     with pytest.raises(PlatoonFormationError, match="lead"):
-        PlatoonSnapshot(VehicleState("a", "HDV", -5.0, 1.0))
+        PlatoonSnapshot(PlanVehicle("a", "HDV", -5.0, 1.0))
 
 
 def test_default_guidance_range_ends_platoon_between_25_and_35_m():
     # headways 25 m (BLOV-coupled side of the range) and 35 m (beyond it)
-    veh = [VehicleState("C0", "CAV", -10.0, 10.0), VehicleState("H1", "HDV", -35.0, 10.0),
-           VehicleState("H2", "HDV", -70.0, 10.0), VehicleState("C3", "CAV", -90.0, 10.0)]
+    veh = [PlanVehicle("C0", "CAV", -10.0, 10.0), PlanVehicle("H1", "HDV", -35.0, 10.0),
+           PlanVehicle("H2", "HDV", -70.0, 10.0), PlanVehicle("C3", "CAV", -90.0, 10.0)]
     pls = form_platoons(veh)
     assert [ids(p) for p in pls] == [(["C0"], ["H1"], None), (["C3"], [], None)]
     assert [ids(p) for p in form_platoons(veh, max_gap_m=100.0)] == [(["C0"], ["H1", "H2"], "C3")]

@@ -21,8 +21,8 @@ import pytest
 distributed = pytest.importorskip("distributed")
 psutil = pytest.importorskip("psutil")
 
-from controller.batch import build_specs, run_batch  # noqa: E402
-from controller.config import RunConfig  # noqa: E402
+from controller.runs.batch import build_specs, run_batch  # noqa: E402
+from controller.runs.config import RunConfig  # noqa: E402
 from controller.errors import ConfigError, InputError  # noqa: E402
 
 pytestmark = [pytest.mark.sumo]
@@ -70,7 +70,7 @@ def client():
 
 
 def _executor(client, **kw):
-    from controller.distributed import DaskRunExecutor
+    from controller.runs.dask_executor import DaskRunExecutor
     return DaskRunExecutor(client, **kw)
 
 
@@ -151,8 +151,8 @@ def test_worker_killed_mid_run_is_retried(client, base, demands, reference, tmp_
     out = tmp_path / "dask"
     specs = build_specs(base, demands, str(out), command=["test"])
     victim = specs[0].config
-    caplog.set_level("WARNING", logger="controller.distributed")
-    from controller.runner import run_name
+    caplog.set_level("WARNING", logger="controller.runs.dask_executor")
+    from controller.runs.runner import run_name
     killed: list[int] = []
     killer = threading.Thread(target=_kill_worker_running, args=(run_name(victim), 1, killed))
     killer.start()
@@ -172,7 +172,7 @@ def test_worker_killed_mid_run_is_retried(client, base, demands, reference, tmp_
 def test_worker_lost_twice_is_a_failed_run(client, base, demands, tmp_path, chdir_root):
     out = tmp_path / "dask"
     specs = build_specs(base, demands[:2], str(out), command=["test"])
-    from controller.runner import run_name
+    from controller.runs.runner import run_name
     name = run_name(specs[0].config)
     killed: list[int] = []
     killer = threading.Thread(target=_kill_worker_running, args=(name, 2, killed))
@@ -191,7 +191,7 @@ def test_worker_lost_twice_is_a_failed_run(client, base, demands, tmp_path, chdi
 def test_existing_folder_without_overwrite_is_a_failed_run(client, base, tmp_path, chdir_root):
     out = tmp_path / "dask"
     specs = build_specs(base, [str(SCEN / "platoons.rou.xml")], str(out), command=["test"])
-    from controller.runner import run_name
+    from controller.runs.runner import run_name
     (out / run_name(specs[0].config)).mkdir(parents=True)
     with _executor(client) as ex:
         (res,) = run_batch(specs, executor=ex, progress=False)
@@ -219,7 +219,7 @@ def test_inputs_above_the_limit_are_refused(client, base, tmp_path, chdir_root):
 
 
 def test_unreadable_input_is_refused(client, base, tmp_path, chdir_root, monkeypatch):
-    import controller.distributed as cd
+    import controller.runs.dask_executor as cd
 
     def deny(path):
         raise PermissionError(13, "Permission denied", path)
@@ -235,14 +235,14 @@ def test_unreadable_input_is_refused(client, base, tmp_path, chdir_root, monkeyp
 
 
 def test_missing_dask_names_the_extra(monkeypatch):
-    import controller.distributed as cd
+    import controller.runs.dask_executor as cd
     monkeypatch.setitem(sys.modules, "distributed", None)
     with pytest.raises(ConfigError, match=r"pip install \.\[dask\]"):
         cd.connect("tcp://127.0.0.1:1")
 
 
 def test_unreachable_scheduler_is_one_line(monkeypatch):
-    from controller.distributed import connect
+    from controller.runs.dask_executor import connect
     with pytest.raises(ConfigError, match="cannot connect to the dask scheduler") as err:
         connect("tcp://127.0.0.1:9", timeout_s=1)
     assert "\n" not in str(err.value)
@@ -253,7 +253,7 @@ def test_scheduler_without_retries_still_retries_once(base, demands, tmp_path, c
     import dask
     out = tmp_path / "dask"
     specs = build_specs(base, demands[:1], str(out), command=["test"])
-    from controller.runner import run_name
+    from controller.runs.runner import run_name
     name = run_name(specs[0].config)
     with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
         with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -270,7 +270,7 @@ def test_scheduler_without_retries_still_retries_once(base, demands, tmp_path, c
 
 
 def test_dashboard_link_is_loopback(client):
-    from controller.distributed import dashboard_link
+    from controller.runs.dask_executor import dashboard_link
     link = dashboard_link(client)
     assert link is not None and link.startswith("http://127.0.0.1:")
 

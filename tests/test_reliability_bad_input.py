@@ -1,7 +1,7 @@
 """Bad input is refused cleanly: one line naming the file and the field or value, a non-zero exit, no
 half-written run folder; a batch goes on with the other runs and lists the failures at the end.
 
-Per-run inputs (scenario, network, demand, zones) are checked by :func:`controller.runner.run_one`
+Per-run inputs (scenario, network, demand, zones) are checked by :func:`controller.runs.runner.run_one`
 before SUMO starts (called in-process here: no simulation runs); options and config files by
 ``scripts/run_batch.py`` (exit 2). One batch with a good run among bad ones runs real SUMO.
 (Existing coverage not repeated: tests/test_controller_config.py, test_batch_cli.py, test_scenarios_*.)
@@ -19,9 +19,9 @@ from pathlib import Path
 
 import pytest
 
-from controller.config import RunConfig
+from controller.runs.config import RunConfig
 from controller.errors import ConfigError, ControllerError, OutputError
-from controller.runner import RunSpec, run_one
+from controller.runs.runner import RunSpec, run_one
 
 ROOT = Path(__file__).resolve().parent.parent
 BUNDLED = ROOT / "sumo_scenarios" / "intersection"

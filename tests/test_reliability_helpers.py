@@ -16,7 +16,7 @@ if str(ROOT) not in sys.path:
 
 from cloud_coordinator import SignalWindow  # noqa: E402
 from controller.methods import register_method  # noqa: E402
-from controller.platoon_control import OnePlusNPlusOne  # noqa: E402
+from controller.methods.platoon import OnePlusNPlusOne  # noqa: E402
 
 
 @register_method
@@ -55,9 +55,9 @@ class RaisingPlanner(OnePlusNPlusOne):
 
 
 def main(argv: list[str]) -> int:
-    from controller.config import config_from_mapping
+    from controller.runs.config import config_from_mapping
     from controller.errors import ControllerError
-    from controller.runner import RunSpec, run_one
+    from controller.runs.runner import RunSpec, run_one
 
     values = json.loads(Path(argv[0]).read_text())
     fixed = {"scenario": values.pop("scenario"), "demand": values.pop("demand")}

@@ -4,7 +4,7 @@ beyond its int64-millisecond clock, Table 1 entries given as ``--param`` that ar
 garbled ``zones.json`` files and non-finite builder options.
 
 No simulation runs: the command-line cases stop at option checking (exit 2), the zones cases in
-:func:`controller.runner.run_one`'s input checks, the builder before netconvert.
+:func:`controller.runs.runner.run_one`'s input checks, the builder before netconvert.
 """
 
 from __future__ import annotations
@@ -19,10 +19,10 @@ from pathlib import Path
 import pytest
 
 from cloud_coordinator.params import ParameterError, Params
-from controller.config import (MAX_END_S, MAX_SEED, MIN_STEP_LENGTH_S, RunConfig, config_from_mapping,
+from controller.runs.config import (MAX_END_S, MAX_SEED, MIN_STEP_LENGTH_S, RunConfig, config_from_mapping,
                                parse_param_overrides)
 from controller.errors import ConfigError, InputError
-from controller.runner import RunSpec, run_one
+from controller.runs.runner import RunSpec, run_one
 from controller.snapshot import ZoneLayout
 
 ROOT = Path(__file__).resolve().parent.parent

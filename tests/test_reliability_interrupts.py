@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from controller.batch import check_output_dir
-from controller.staging import PARTIAL_NAME, this_host
+from controller.runs.batch import check_output_dir
+from controller.runs.staging import PARTIAL_NAME, this_host
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "run_batch.py"

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from controller.reporting import ReportError, ReportOptions, write_report
+from controller.analysis.report import ReportError, ReportOptions, write_report
 
 ROOT = Path(__file__).resolve().parent.parent
 PY = sys.executable
@@ -60,7 +60,7 @@ def close(a: float, b: float) -> bool:
 
 
 def independent_values(run: Path) -> dict[str, float]:
-    """Per-run means straight from vehicles.csv and metrics.json, without controller.reporting."""
+    """Per-run means straight from vehicles.csv and metrics.json, without controller.analysis.report."""
     rows = read_csv(run / "vehicles.csv")
     metrics = json.loads((run / "metrics.json").read_text())
     passed = [r for r in rows if r["cz_entry_s"] != "" and r["cz_exit_s"] != ""]

@@ -1,4 +1,4 @@
-"""controller.reporting pieces without SUMO: signal program, fcd trajectories, folder discovery, stats."""
+"""controller.analysis.report pieces without SUMO: signal program, fcd trajectories, folder discovery, stats."""
 from __future__ import annotations
 
 import json
@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 import sumo_scenarios
-from controller import reporting as rp
+from controller.analysis import report as rp
 
 NET = Path(sumo_scenarios.__file__).resolve().parent / "intersection" / "intersection.net.xml"
 

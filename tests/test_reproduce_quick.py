@@ -1,7 +1,7 @@
 """End to end: ``scripts/reproduce_paper.py --quick`` with real SUMO (libsumo) and CasADi.
 
 The JSON's Table 2 means are recomputed here from the run folders' vehicles.csv, independently of
-controller.experiments.
+controller.analysis.paper.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Fast checks of controller.experiments (no SUMO)."""
+"""Fast checks of controller.analysis.paper (no SUMO)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import pytest
 
 from controller.errors import ConfigError, OutputError
-from controller.experiments import (ExperimentSizes, platoon_vehicle, reproduce, run_table_means,
+from controller.analysis.paper import (ExperimentSizes, platoon_vehicle, reproduce, run_table_means,
                                     _spread)
 
 
@@ -72,7 +72,7 @@ import subprocess  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from controller.experiments import _clean, _sizes_from_json  # noqa: E402
+from controller.analysis.paper import _clean, _sizes_from_json  # noqa: E402
 
 SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "reproduce_paper.py"
 

@@ -1,4 +1,4 @@
-"""controller.staging: output folders appear whole or not at all (pure file logic)."""
+"""controller.runs.staging: output folders appear whole or not at all (pure file logic)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import signal
 
 import pytest
 
-from controller import staging
-from controller.staging import PARTIAL_NAME, partial_sibling, swap_into_place, this_host
+from controller.runs import staging
+from controller.runs.staging import PARTIAL_NAME, partial_sibling, swap_into_place, this_host
 
 
 def test_partial_sibling_is_hidden_next_to_the_target_and_carries_the_pid(tmp_path):

@@ -3,7 +3,7 @@
 The local executor is a ``ProcessPoolExecutor`` with a spawn context and ``max_tasks_per_child=1``:
 every run gets a fresh process (libsumo holds one simulation per process). Any other executor with the
 same interface (e.g. ``dask.distributed.Client(...).get_executor()``) can be passed instead: the task is
-the top-level function :func:`controller.runner.execute_run` on a picklable :class:`RunSpec`.
+the top-level function :func:`controller.runs.runner.execute_run` on a picklable :class:`RunSpec`.
 """
 
 from __future__ import annotations
@@ -20,10 +20,10 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Iterable, Sequence
 
-from .config import RunConfig
-from .errors import ConfigError, OutputError, RunInterrupted
-from .runner import RunResult, RunSpec, execute_run, run_name
-from .staging import PARTIAL_NAME, this_host
+from controller.runs.config import RunConfig
+from controller.errors import ConfigError, OutputError, RunInterrupted
+from controller.runs.runner import RunResult, RunSpec, execute_run, run_name
+from controller.runs.staging import PARTIAL_NAME, this_host
 
 __all__ = ["build_specs", "check_output_dir", "local_executor", "run_batch", "format_summary",
            "BatchInterrupted", "stop_workers"]
@@ -228,7 +228,7 @@ def _restore(handlers: dict) -> None:
 
 def stop_workers(ex: Executor) -> None:
     """SIGTERM a process pool's worker processes (:func:`local_executor`); each run then removes its
-    partial folder (:func:`controller.runner.execute_run`). Other executors are left alone."""
+    partial folder (:func:`controller.runs.runner.execute_run`). Other executors are left alone."""
     processes = getattr(ex, "_processes", None) or {}   # ProcessPoolExecutor's own (3.11-3.13)
     for proc in list(processes.values()):
         if proc.is_alive():

@@ -17,7 +17,7 @@ from typing import Any, Mapping
 
 from cloud_coordinator.params import ParameterError, Params, unknown_parameter_message
 
-from .errors import ConfigError
+from controller.errors import ConfigError
 
 __all__ = ["RunConfig", "load_config_file", "config_from_mapping", "parse_param_overrides",
            "DEFAULT_STEP_LENGTH_S", "PAPER_STEP_LENGTH_S", "MIN_STEP_LENGTH_S", "MAX_SEED", "MAX_END_S"]
@@ -133,9 +133,9 @@ class RunConfig:
         if not isinstance(self.faults, Mapping):
             raise bad("faults", "expected a mapping")
         object.__setattr__(self, "faults", dict(self.faults))
-        from .faults import parse_faults
+        from controller.faults import parse_faults
         parse_faults(self.faults, "RunConfig.faults")
-        from .methods import get_method  # late import: methods import config-free modules only
+        from controller.methods import get_method  # late import: methods import config-free modules only
         get_method(self.method)
 
     def replace(self, **changes: Any) -> "RunConfig":

@@ -1,7 +1,7 @@
 """Paper reproduction: section 5 of Feng et al. rerun in SUMO (``scripts/reproduce_paper.py``).
 
 :func:`reproduce` builds the scenario variants and demand files, runs every simulation through
-:func:`controller.batch.run_batch` (one fresh process per run, ``jobs`` at a time) and writes
+:func:`controller.runs.batch.run_batch` (one fresh process per run, ``jobs`` at a time) and writes
 ``paper_comparison.md``, ``paper_comparison.json`` and PNG figures. Everything goes into a hidden
 temporary sibling of the output folder that is renamed into place at the end.
 
@@ -47,10 +47,10 @@ import numpy as np
 
 from cloud_coordinator.params import Params
 
-from .config import RunConfig
-from .errors import ConfigError, OutputError
-from .runner import RunResult, RunSpec, run_name
-from .staging import partial_sibling, swap_into_place
+from controller.runs.config import RunConfig
+from controller.errors import ConfigError, OutputError
+from controller.runs.runner import RunResult, RunSpec, run_name
+from controller.runs.staging import partial_sibling, swap_into_place
 
 __all__ = ["PAPER", "ExperimentSizes", "Job", "reproduce", "reanalyse", "plan_jobs", "platoon_vehicle", "run_table_means",
            "read_vehicles_csv", "METHODS", "PLATOON_ID"]
@@ -1398,7 +1398,7 @@ def _sizes_from_json(path: Path) -> ExperimentSizes:
 
 def _write_outputs(work: Path, final: Path, sizes: ExperimentSizes, job_list: Sequence[Job],
                    results: Mapping[Job, RunResult], command: Sequence[str], wall: float) -> None:
-    from .batch import format_summary
+    from controller.runs.batch import format_summary
     (work / "run_summary.txt").write_text(format_summary([results[j] for j in job_list]) + "\n",
                                           encoding="utf-8")
     an = analyse(work, sizes, job_list, results)
@@ -1422,7 +1422,7 @@ def reproduce(out: str | Path, sizes: ExperimentSizes, *, jobs: int = 2, overwri
     analysis fails after the runs, that sibling is kept (its path is in the error) so that
     :func:`reanalyse` can be pointed at it; ``out`` itself is never half-written.
     """
-    from .batch import run_batch
+    from controller.runs.batch import run_batch
     t_start = time.perf_counter()
     sizes.validate()
     if jobs < 1:

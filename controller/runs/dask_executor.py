@@ -1,6 +1,6 @@
 """Batch runs on a ``dask.distributed`` cluster (``scripts/run_batch.py --executor dask``).
 
-:class:`DaskRunExecutor` is a :class:`concurrent.futures.Executor` for :func:`controller.batch.run_batch`:
+:class:`DaskRunExecutor` is a :class:`concurrent.futures.Executor` for :func:`controller.runs.batch.run_batch`:
 it accepts ``submit(execute_run, spec)`` exactly like the local process pool, so the batch, its progress
 bar and its summary are the same for both executors. Each submitted run travels as one dask task:
 
@@ -11,7 +11,7 @@ bar and its summary are the same for both executors. Each submitted run travels 
   before anything runs. Workers need no shared file system, only the same software (``pip install
   .[dask]`` of this project, and SUMO).
 * **Run.** The worker writes the files into a scratch folder (its dask ``local_directory``) and runs
-  :func:`controller.runner.execute_run` there in a fresh Python process (libsumo holds one simulation per
+  :func:`controller.runs.runner.execute_run` there in a fresh Python process (libsumo holds one simulation per
   process, and the run redirects that process's stdout/stderr), so workers may have any number of
   threads: one thread = one simulation at a time.
 * **Results.** The worker sends the run folder back as a ``tar.gz``; the submitter writes it into
@@ -56,8 +56,8 @@ from pathlib import Path, PurePosixPath
 from typing import Any, Callable, Mapping, Sequence
 from xml.sax.saxutils import escape as _xml_escape
 
-from .errors import ConfigError, ControllerError, InputError, OutputError
-from .runner import RunResult, RunSpec, execute_run, run_name
+from controller.errors import ConfigError, ControllerError, InputError, OutputError
+from controller.runs.runner import RunResult, RunSpec, execute_run, run_name
 
 __all__ = ["DaskRunExecutor", "connect", "dashboard_link", "DEFAULT_MAX_INPUT_MB", "MAX_ATTEMPTS",
            "MISSING_DASK_MESSAGE"]
@@ -80,7 +80,7 @@ _SHARE_MIN_BYTES = 1024
 #: How often a run process checks that its worker is still alive [s].
 _PARENT_POLL_S = 0.5
 _CHILD_CODE = ("import sys\n"
-               "from controller.distributed import _child_main\n"
+               "from controller.runs.dask_executor import _child_main\n"
                "sys.exit(_child_main(sys.argv[1:]))\n")
 
 
@@ -185,7 +185,7 @@ class _Packer:
         self._lock = threading.Lock()
 
     def pack(self, spec: RunSpec) -> _Package:
-        from .runner import resolve_scenario_path
+        from controller.runs.scenario import resolve_scenario_path
         config = spec.config
         name = run_name(config)
         if config.gui:
@@ -434,8 +434,8 @@ def _translate_json(obj: Any, pairs: Sequence[tuple[str, str]]) -> Any:
 
 def _write_run_folder(spec: RunSpec, outcome: _Outcome, origin_root: str) -> Path:
     """Unpack a worker's run folder into ``spec.out_dir`` atomically, paths mapped to this machine."""
-    from .runner import _clean_nan, _finalize, _write_json
-    from .staging import partial_sibling
+    from controller.runs.runner import _clean_nan, _finalize, _write_json
+    from controller.runs.staging import partial_sibling
     name = run_name(spec.config)
     out_dir = Path(spec.out_dir).expanduser().resolve()
     final = out_dir / name
@@ -565,7 +565,7 @@ class DaskRunExecutor(cf.Executor):
 
     def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> cf.Future:
         if fn is not execute_run or kwargs or len(args) != 1 or not isinstance(args[0], RunSpec):
-            raise TypeError("DaskRunExecutor runs controller.runner.execute_run(spec) tasks only")
+            raise TypeError("DaskRunExecutor runs controller.runs.runner.execute_run(spec) tasks only")
         if self._shutdown:
             raise RuntimeError("cannot submit runs after shutdown")
         spec: RunSpec = args[0]

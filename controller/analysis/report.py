@@ -7,7 +7,7 @@ timestamps, sorted inputs, fixed number formats).
 Inputs
 ------
 Each ``RUN_DIR`` is either a *run folder* (it holds ``metrics.json``; written by
-:func:`controller.runner.run_one` as ``<demand>__<method>__seed<S>/``) or a *batch folder* whose direct,
+:func:`controller.runs.runner.run_one` as ``<demand>__<method>__seed<S>/``) or a *batch folder* whose direct,
 non-hidden sub-folders are run folders (one level only; hidden ``.partial`` folders are skipped). A run
 folder must hold ``metrics.json`` and ``vehicles.csv``; ``fcd.xml`` and ``zones.json`` are optional (only
 the time-space plot needs them). Demand, method and seed come from ``metrics.json`` (``run``, ``method``,
@@ -110,8 +110,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
-from .errors import ControllerError
-from .staging import partial_sibling, swap_into_place
+from controller.errors import ControllerError
+from controller.runs.staging import partial_sibling, swap_into_place
 
 __all__ = ["ReportError", "ReportOptions", "Run", "GreenPhase", "SignalProgram", "RUN_VALUES",
            "discover_run_folders", "load_run", "load_runs", "run_values", "green_phases", "aggregate_runs",

@@ -16,8 +16,8 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .errors import SimulationError
-from .recorder import Recorder
+from controller.errors import SimulationError
+from controller.recorder import Recorder
 
 __all__ = ["VEHICLE_COLUMNS", "parse_statistics", "parse_tripinfo", "vehicle_rows", "write_vehicles_csv",
            "aggregate", "package_versions"]

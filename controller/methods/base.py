@@ -9,8 +9,8 @@ mode). Two hooks:
   OZ -> CZ), decoupled from the simulation step; None = every step.
 
 The :class:`MethodContext` gives what a snapshot does not hold: parameters, zones, the step length and
-signal timing of a vehicle's link (:func:`controller.signal.vehicle_link_timing`, a few TraCI calls:
-use it on events, not every step).
+the coming green windows of a vehicle's link (:func:`controller.signal.vehicle_green_windows`, a few
+TraCI calls: use it on events, not every step).
 
 Register with::
 
@@ -29,12 +29,12 @@ from typing import TYPE_CHECKING, Any, Callable, ClassVar, Mapping
 
 from cloud_coordinator.params import Params
 
-from .errors import ConfigError
+from controller.errors import ConfigError
 
 if TYPE_CHECKING:
-    from .actuator import Actuator
-    from .signal import LinkTiming, SignalInfo
-    from .snapshot import Snapshot, ZoneLayout
+    from controller.actuator import Actuator
+    from controller.signal import SignalInfo
+    from controller.snapshot import Snapshot, ZoneLayout
 
 __all__ = ["Method", "MethodContext", "NoneMethod", "register_method", "get_method", "available_methods",
            "create_method"]
@@ -51,10 +51,9 @@ class MethodContext:
     params: Params
     layout: "ZoneLayout"
     step_length_s: float
-    signal_timing: Callable[[str], "LinkTiming | None"]
-    """vehicle id -> timing of its link at the controlled traffic light (None if none ahead)."""
     signal_windows: Callable[[str], "SignalInfo | None"] = lambda vid: None
-    """vehicle id -> the coming green windows of its link at the controlled traffic light."""
+    """vehicle id -> the coming green windows of its link at the controlled traffic light (None if
+    none ahead; a few TraCI calls: use it on events, not every step)."""
     output_dir: Path | None = None
     """Folder of the run's outputs, for a method's own files (None when the plug-in runs in a
     user's loop without ``output_dir``)."""
@@ -134,7 +133,3 @@ class NoneMethod(Method):
     """No control: CAVs drive with SUMO's car-following model (HDVs with BLOV on the approaches)."""
 
     name = "none"
-
-
-# the closed-loop methods register themselves on import (kept last: they subclass Method)
-from . import platoon_control as _platoon_control  # noqa: E402,F401

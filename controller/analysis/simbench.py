@@ -10,7 +10,7 @@ compare across machines.
 - *snapshot only*: plain SUMO plus the controller's :class:`~controller.snapshot.SnapshotReader`
   read every step (its subscriptions, no BLOV, no recorder, no method): what reading the state
   costs before any control, the floor under every controlled run;
-- *none / 1+n / 1+n+1 / 1+n+1_receding / 1+n+1_triggered* (event-triggered receding horizon): :func:`controller.runner.run_one` on the same demand
+- *none / 1+n / 1+n+1 / 1+n+1_receding / 1+n+1_triggered* (event-triggered receding horizon): :func:`controller.runs.runner.run_one` on the same demand
   (snapshot, BLOV for HDVs, method, metrics and run folder included).
 """
 
@@ -67,8 +67,8 @@ elif spec["kind"] == "snapshot":
     libsumo.close()
     extra = {{}}
 else:
-    from controller.config import RunConfig
-    from controller.runner import RunSpec, run_one
+    from controller.runs.config import RunConfig
+    from controller.runs.runner import RunSpec, run_one
     from cloud_coordinator.params import Params
     cfg = RunConfig(scenario=spec["scenario"], demand=spec["demand"], method=spec["method"],
                     method_options=spec["options"], end_s=spec["end_s"], step_length_s=spec["step_s"],
@@ -83,7 +83,7 @@ else:
               "solve_s_total": (mm["solve_ms_total"] / 1e3) if "solve_ms_total" in mm else None,
               "build_s_total": (mm["build_ms_total"] / 1e3) if "build_ms_total" in mm else None}}
     if "platoons" in mm:
-        from controller.simbench import solve_time_summary
+        from controller.analysis.simbench import solve_time_summary
         extra["solve_times"] = solve_time_summary(
             [ms for row in mm["platoons"] for ms in row.get("solve_ms", [])])
 wall = time.perf_counter() - t0
@@ -141,8 +141,9 @@ def make_demand(work: Path, end_s: float, veh_per_hour: float = 500.0, seed: int
 def _reference_run(demand: Path, out: Path, end_s: float, step_s: float,
                    seed: int) -> tuple[list[str], str]:
     """(SUMO command line of run_one, the prepared zones file) for the reference runs."""
-    from controller.config import RunConfig
-    from controller.runner import prepare_scenario, sumo_command
+    from controller.runs.config import RunConfig
+    from controller.runs.runner import sumo_command
+    from controller.runs.scenario import prepare_scenario
     cfg = RunConfig(scenario="intersection", demand=str(demand), method="none", end_s=end_s,
                     step_length_s=step_s, seed=seed)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-"""Closed-loop platoon control in SUMO: the methods ``1+n+1``, ``1+n`` and ``glosa``.
+"""Closed-loop platoon control in SUMO: the methods ``1+n+1`` and ``1+n``.
 
 ``1+n+1`` and ``1+n`` (:class:`PlatoonMethod`) plug the :class:`cloud_coordinator.Coordinator`
 into the per-step controller:
@@ -55,10 +55,6 @@ window, vehicle ahead, which earlier plan gave the warm start) and outcome to
 ``plan_problems.jsonl`` in the run folder (:mod:`cloud_coordinator.problems`), so that the solver
 can be measured offline on the problems the closed loop posed
 (``python -m cloud_coordinator.benchmark --replay FILE``).
-
-``glosa`` (:class:`GlosaMethod`) equips the CAVs with SUMO's built-in GLOSA device
-(``has.glosa.device`` on the CAV vTypes) and otherwise leaves them to SUMO: the baseline a SUMO
-user would reach for.
 """
 
 from __future__ import annotations
@@ -66,7 +62,6 @@ from __future__ import annotations
 import logging
 import math
 import statistics
-import xml.etree.ElementTree as ET
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, Mapping
@@ -78,18 +73,19 @@ from cloud_coordinator.coordinator import CoordinatorOptions, Plan
 from cloud_coordinator.ocp import OcpOptions
 from cloud_coordinator.problems import ProblemRecorder
 from cloud_coordinator.solvers import SolverOptions
-from cloud_coordinator.platoon import GUIDANCE_MARGIN_M, VehicleState as PlanVehicle
+from cloud_coordinator.platoon import GUIDANCE_MARGIN_M, PlanVehicle
 
-from .blov import blov_speed_commands
-from .errors import ConfigError
-from .methods import Method, register_method
-from .snapshot import CAV, CZ, KIND_PARAM, MZ
+from controller.blov import blov_speed_commands
+from controller.errors import ConfigError
+from controller.methods.base import Method, register_method
+from controller.methods.prediction import arrival_time, free_vehicle_prediction, plan_arrays, plan_state_at
+from controller.snapshot import CAV, CZ, MZ
 
 if TYPE_CHECKING:
-    from .actuator import Actuator
-    from .snapshot import Snapshot, VehicleState
+    from controller.actuator import Actuator
+    from controller.snapshot import Snapshot, SnapshotVehicle
 
-__all__ = ["PlatoonMethod", "OnePlusNPlusOne", "OnePlusN", "GlosaMethod", "PlatoonRecord"]
+__all__ = ["PlatoonMethod", "OnePlusNPlusOne", "OnePlusN", "PlatoonRecord"]
 
 log = logging.getLogger(__name__)
 
@@ -169,106 +165,6 @@ def _window_for(windows: list[tuple[float, float]], earliest_s: float) -> tuple[
             return max(g, earliest_s), r, k
     g, r = windows[-1]
     return max(g, earliest_s), max(r, earliest_s + 1.0), len(windows) - 1
-
-
-def _plan_arrays(plan: Plan, vehicle_id: str) -> tuple[np.ndarray, np.ndarray] | None:
-    """(positions, speeds) of ``vehicle_id`` on ``plan.t_grid``: planned (CAVs) or predicted."""
-    if vehicle_id == plan.lead_id:
-        return plan.lead_position, plan.lead_speed
-    if plan.trailing_id is not None and vehicle_id == plan.trailing_id:
-        return plan.trailing_position, plan.trailing_speed
-    if vehicle_id in plan.guided_ids:
-        j = plan.guided_ids.index(vehicle_id)
-        return plan.guided_positions[:, j], plan.guided_speeds[:, j]
-    return None
-
-
-def plan_state_at(plan: Plan, vehicle_id: str, t_abs_s: float) -> tuple[float, float] | None:
-    """(position [m], speed [m/s]) of a platoon member at ``t_abs_s`` by the plan: planned (CAVs)
-    or predicted (guided vehicles); None for a vehicle the plan does not model.
-
-    Between nodes the cubic Hermite interpolant of the node positions and speeds (exact for the
-    CAVs' piecewise-constant acceleration); before the grid its first node; after t_f the
-    terminal speed held."""
-    arrays = _plan_arrays(plan, vehicle_id)
-    if arrays is None:
-        return None
-    x, v = arrays
-    t = plan.t_grid
-    if t_abs_s <= t[0]:
-        return float(x[0]), float(v[0])
-    if t_abs_s >= t[-1]:
-        return float(x[-1] + v[-1] * (t_abs_s - t[-1])), float(v[-1])
-    k = min(int(np.searchsorted(t, t_abs_s, side="right")) - 1, len(t) - 2)
-    h = float(t[k + 1] - t[k])
-    s = (t_abs_s - float(t[k])) / h
-    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
-    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
-    pos = h00 * x[k] + h10 * h * v[k] + h01 * x[k + 1] + h11 * h * v[k + 1]
-    return float(pos), float(np.interp(t_abs_s, t, v))
-
-
-def _arrival_time(t: np.ndarray, x: np.ndarray, v: np.ndarray) -> float:
-    """First time [s] the trajectory reaches the stop line x = 0 (constant speed past the end)."""
-    idx = np.nonzero(x >= 0.0)[0]
-    if idx.size:
-        k = int(idx[0])
-        if k == 0:
-            return float(t[0])
-        frac = (0.0 - x[k - 1]) / max(x[k] - x[k - 1], 1e-9)
-        return float(t[k - 1] + frac * (t[k] - t[k - 1]))
-    return float(t[-1] + (-float(x[-1])) / max(float(v[-1]), 0.5))
-
-
-NEWELL_WAVE_TIME_S = 1.0
-"""Wave time tau [s] of the prediction of vehicles that no plan covers: Newell's simplified
-car-following (Newell 2002), ``x_i(t) <= x_{i-1}(t - tau) - delta`` with ``delta`` the standstill
-spacing (leader's length + follower's minGap). 1 s is SUMO's default Krauss tau; with delta = 7.5 m
-it is a backward wave of 27 km/h, inside the range Newell gives."""
-
-
-def _free_vehicle_prediction(t0: float, x0: float, v0: float, green_s: float, v_target: float,
-                             horizon_s: float, dt: float = 0.5, accel: float = 1.0,
-                             decel: float = 3.0, leader: AheadTrajectory | None = None,
-                             spacing_m: float = 7.5, wave_time_s: float = NEWELL_WAVE_TIME_S
-                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A simple prediction of a vehicle no plan covers (t, x, v): it tends to ``v_target`` at
-    ``accel``, and stops (braking at most ``decel``) before the stop line until ``green_s``.
-
-    With a ``leader`` (the predicted vehicle ahead of it) it also stays behind it by Newell's
-    rule, ``x(t) <= x_leader(t - tau) - spacing``, driving at the leader's speed of ``t - tau``
-    while the rule binds (a vehicle that starts closer keeps its gap rather than stopping), and
-    never closer than ``spacing`` to the leader's position at ``t``: it queues behind a stopped
-    leader instead of at the line, and leaves the queue one wave time after it."""
-    n = int(math.ceil(horizon_s / dt)) + 1
-    t = t0 + dt * np.arange(n)
-    x = np.empty(n)
-    v = np.empty(n)
-    x[0], v[0] = x0, max(0.0, v0)
-    if leader is not None:
-        newell_x, newell_v = leader.at(t - wave_time_s)
-        newell_x = newell_x - spacing_m
-        hard_x = leader.at(t)[0] - spacing_m
-    for k in range(1, n):
-        vk, xk = v[k - 1], x[k - 1]
-        a = min(max((v_target - vk) / dt, -decel), accel)  # np.clip costs 5 us a scalar call
-        if t[k - 1] < green_s and xk < 0.0:
-            room = max(-xk - 0.5, 0.0)                      # stop half a metre before the line
-            a = min(a, (math.sqrt(2.0 * decel * room) - vk) / dt)
-        vn = max(0.0, vk + a * dt)
-        xn = xk + 0.5 * (vk + vn) * dt
-        if t[k - 1] < green_s and xk < 0.0:
-            xn = min(xn, -0.5) if xk <= -0.5 else xk
-            if xn == xk:
-                vn = 0.0
-        if leader is not None and xn > newell_x[k]:
-            v_lead = float(newell_v[k])
-            xn = min(xn, max(float(newell_x[k]), xk + v_lead * dt), float(hard_x[k]))
-            xn, vn = max(xn, xk), min(vn, v_lead)
-            if xn == xk:
-                vn = 0.0
-        x[k], v[k] = xn, vn
-    return t, x, v
 
 
 #: Method option checks of :class:`PlatoonMethod`: option -> (kind, least value, null allowed).
@@ -401,15 +297,15 @@ class PlatoonMethod(Method):
         """CAVs of a platoon whose re-plan fell back: handed back to SUMO at the next commands."""
 
     # --- helpers ------------------------------------------------------------------------------
-    def _plan_vehicle(self, v: "VehicleState") -> PlanVehicle:
+    def _plan_vehicle(self, v: "SnapshotVehicle") -> PlanVehicle:
         return PlanVehicle(v.id, v.kind, -float(v.dist_to_stop_m), max(0.0, float(v.speed_mps)),
                            float(v.accel_mps2))
 
-    def _predict_ahead(self, snap: "Snapshot", lead: "VehicleState") -> AheadTrajectory | None:
+    def _predict_ahead(self, snap: "Snapshot", lead: "SnapshotVehicle") -> AheadTrajectory | None:
         """Predicted trajectory of the vehicle directly ahead of the lead on its approach.
 
         From its own platoon's plan when one covers it (planned CAV or predicted guided vehicle);
-        otherwise :func:`_free_vehicle_prediction` towards v*, held at the line until its green
+        otherwise :func:`~controller.methods.prediction.free_vehicle_prediction` towards v*, held at the line until its green
         and queued behind the prediction of the vehicle ahead of it (predicted the same way,
         from the stop line back: a queue at the red is predicted as a queue).
         """
@@ -423,26 +319,26 @@ class PlatoonMethod(Method):
             previous = v
         return predicted
 
-    def _predict_vehicle(self, snap: "Snapshot", vehicle: "VehicleState",
+    def _predict_vehicle(self, snap: "Snapshot", vehicle: "SnapshotVehicle",
                          leader: AheadTrajectory | None, leader_length_m: float | None
                          ) -> AheadTrajectory:
         owner = self.member_of.get(vehicle.id)
         if owner is not None and owner in self.active and self.active[owner].following:
             plan = self.active[owner].plan
-            arrays = _plan_arrays(plan, vehicle.id)
+            arrays = plan_arrays(plan, vehicle.id)
             if arrays is not None:
                 return AheadTrajectory(vehicle.id, plan.t_grid, arrays[0],
                                        np.maximum(arrays[1], 0.0), vehicle.length_m)
         info = self.context.signal_windows(vehicle.id) if self.context is not None else None
         green = info.windows[0][0] if info is not None and info.windows else snap.time_s
         spacing = (leader_length_m or 0.0) + float(vehicle.min_gap_m)
-        t, x, v = _free_vehicle_prediction(snap.time_s, -float(vehicle.dist_to_stop_m),
+        t, x, v = free_vehicle_prediction(snap.time_s, -float(vehicle.dist_to_stop_m),
                                            float(vehicle.speed_mps), green, self.coordinator.v_star,
                                            self.coordinator.options.max_horizon_s,
                                            leader=leader, spacing_m=max(spacing, 1.0))
         return AheadTrajectory(vehicle.id, t, x, v, vehicle.length_m)
 
-    def _form(self, snap: "Snapshot", lead: "VehicleState") -> tuple[Any, list[str]] | None:
+    def _form(self, snap: "Snapshot", lead: "SnapshotVehicle") -> tuple[Any, list[str]] | None:
         lane = [v for v in snap.approach_vehicles(lead.approach)
                 if v.dist_to_stop_m >= lead.dist_to_stop_m - 1e-6]
         # vehicles of other platoons are not taken; this lead's own members are (a re-plan
@@ -458,7 +354,7 @@ class PlatoonMethod(Method):
             return None
         return psnaps[0], [v.id for v in lane]
 
-    def _earliest_arrival_s(self, lead: "VehicleState") -> float:
+    def _earliest_arrival_s(self, lead: "SnapshotVehicle") -> float:
         """Shortest time [s] for the lead to reach the stop line: full a_max up to the eq. 22 cap.
 
         Eq. 22 only bounds the average speed; from a low speed a short window can still be out of
@@ -474,14 +370,14 @@ class PlatoonMethod(Method):
             return (-v0 + math.sqrt(v0 * v0 + 2.0 * a * d)) / a
         return (cap - v0) / a + (d - d_acc) / cap
 
-    def _signal_window(self, snap: "Snapshot", lead: "VehicleState",
+    def _signal_window(self, snap: "Snapshot", lead: "SnapshotVehicle",
                        ahead: AheadTrajectory | None) -> tuple[SignalWindow, float, float] | None:
         info = self.context.signal_windows(lead.id) if self.context is not None else None
         if info is None or not info.windows:
             return None
         earliest = snap.time_s + self._earliest_arrival_s(lead)
         if ahead is not None:
-            arrival = _arrival_time(ahead.t_s, ahead.position_m, ahead.speed_mps)
+            arrival = arrival_time(ahead.t_s, ahead.position_m, ahead.speed_mps)
             earliest = max(earliest, arrival + self.ahead_gap_time_s)
         g, r, _k = _window_for(list(info.windows), earliest)
         now = snap.time_s
@@ -494,7 +390,7 @@ class PlatoonMethod(Method):
             window = SignalWindow(g, r, info.cycle_s)
         return window, g, r
 
-    def _plan(self, snap: "Snapshot", lead: "VehicleState", previous: _Active | None) -> bool:
+    def _plan(self, snap: "Snapshot", lead: "SnapshotVehicle", previous: _Active | None) -> bool:
         try:
             formed = self._form(snap, lead)
             if formed is None:
@@ -570,7 +466,7 @@ class PlatoonMethod(Method):
             self.member_of[vid] = lead.id
         return True
 
-    def _replan_trigger(self, snap: "Snapshot", lead: "VehicleState", act: _Active) -> str | None:
+    def _replan_trigger(self, snap: "Snapshot", lead: "SnapshotVehicle", act: _Active) -> str | None:
         """Why the event-triggered check must re-plan ("members", "position", "speed"), or None
         while the measured platoon is still on its plan."""
         formed = self._form(snap, lead)
@@ -791,52 +687,3 @@ class OnePlusN(PlatoonMethod):
 
     name = "1+n"
     coordinator_method = "1+n"
-
-
-@register_method
-class GlosaMethod(Method):
-    """SUMO's GLOSA device on every CAV (``has.glosa.device``); no other control."""
-
-    name = "glosa"
-    DEFAULTS: ClassVar[dict[str, Any]] = {"range_m": 300.0, "min_speed_mps": 5.0,
-                                          "max_speedfactor": 1.0}
-
-    @classmethod
-    def known_options(cls) -> tuple[str, ...]:
-        return tuple(cls.DEFAULTS)
-
-    def __init__(self, params, options: Mapping[str, Any] | None = None) -> None:
-        super().__init__(params, options)
-        self.opts = {**self.DEFAULTS, **self.options}
-        for key, val in self.opts.items():
-            if (isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val)
-                    or val <= 0):
-                raise ConfigError(f"method 'glosa': option {key!r} must be a number > 0, got {val!r}")
-
-    def prepare_demand(self, demand: Path, work_dir: Path) -> Path:
-        """A copy of the demand whose CAV vTypes carry the GLOSA device and its parameters."""
-        tree = ET.parse(str(demand))
-        root = tree.getroot()
-        equipped = 0
-        for vt in root.iter("vType"):
-            kind = ""
-            for p in vt.findall("param"):
-                if p.get("key") == KIND_PARAM:
-                    kind = (p.get("value") or "").upper()
-            if kind == CAV or (not kind and (vt.get("id") or "").upper() == CAV):
-                for key, value in (("has.glosa.device", "true"),
-                                   ("device.glosa.range", repr(float(self.opts["range_m"]))),
-                                   ("device.glosa.min-speed", repr(float(self.opts["min_speed_mps"]))),
-                                   ("device.glosa.max-speedfactor",
-                                    repr(float(self.opts["max_speedfactor"])))):
-                    ET.SubElement(vt, "param", {"key": key, "value": value})
-                equipped += 1
-        if not equipped:
-            log.warning("%s: no CAV vType found; no vehicle gets the GLOSA device", demand)
-        out = work_dir / "demand.glosa.rou.xml"
-        tree.write(str(out), encoding="UTF-8", xml_declaration=True)
-        self.equipped_types = equipped
-        return out
-
-    def on_finish(self) -> dict[str, Any]:
-        return {"glosa_equipped_vtypes": getattr(self, "equipped_types", 0), **self.opts}

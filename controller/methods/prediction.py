@@ -1,0 +1,118 @@
+"""Where the platoon methods expect vehicles to be: by a plan, or by a simple free-vehicle model.
+
+:func:`plan_state_at` reads a platoon member's planned (CAV) or predicted (guided vehicle) state off a
+:class:`~cloud_coordinator.coordinator.Plan`; :func:`free_vehicle_prediction` predicts a vehicle no plan
+covers (towards a target speed, held at the stop line until its green, queued behind its leader by
+Newell's simplified car-following).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cloud_coordinator import AheadTrajectory
+from cloud_coordinator.coordinator import Plan
+
+__all__ = ["NEWELL_WAVE_TIME_S", "arrival_time", "free_vehicle_prediction", "plan_arrays", "plan_state_at"]
+
+
+def plan_arrays(plan: Plan, vehicle_id: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """(positions, speeds) of ``vehicle_id`` on ``plan.t_grid``: planned (CAVs) or predicted."""
+    if vehicle_id == plan.lead_id:
+        return plan.lead_position, plan.lead_speed
+    if plan.trailing_id is not None and vehicle_id == plan.trailing_id:
+        return plan.trailing_position, plan.trailing_speed
+    if vehicle_id in plan.guided_ids:
+        j = plan.guided_ids.index(vehicle_id)
+        return plan.guided_positions[:, j], plan.guided_speeds[:, j]
+    return None
+
+
+def plan_state_at(plan: Plan, vehicle_id: str, t_abs_s: float) -> tuple[float, float] | None:
+    """(position [m], speed [m/s]) of a platoon member at ``t_abs_s`` by the plan: planned (CAVs)
+    or predicted (guided vehicles); None for a vehicle the plan does not model.
+
+    Between nodes the cubic Hermite interpolant of the node positions and speeds (exact for the
+    CAVs' piecewise-constant acceleration); before the grid its first node; after t_f the
+    terminal speed held."""
+    arrays = plan_arrays(plan, vehicle_id)
+    if arrays is None:
+        return None
+    x, v = arrays
+    t = plan.t_grid
+    if t_abs_s <= t[0]:
+        return float(x[0]), float(v[0])
+    if t_abs_s >= t[-1]:
+        return float(x[-1] + v[-1] * (t_abs_s - t[-1])), float(v[-1])
+    k = min(int(np.searchsorted(t, t_abs_s, side="right")) - 1, len(t) - 2)
+    h = float(t[k + 1] - t[k])
+    s = (t_abs_s - float(t[k])) / h
+    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+    pos = h00 * x[k] + h10 * h * v[k] + h01 * x[k + 1] + h11 * h * v[k + 1]
+    return float(pos), float(np.interp(t_abs_s, t, v))
+
+
+def arrival_time(t: np.ndarray, x: np.ndarray, v: np.ndarray) -> float:
+    """First time [s] the trajectory reaches the stop line x = 0 (constant speed past the end)."""
+    idx = np.nonzero(x >= 0.0)[0]
+    if idx.size:
+        k = int(idx[0])
+        if k == 0:
+            return float(t[0])
+        frac = (0.0 - x[k - 1]) / max(x[k] - x[k - 1], 1e-9)
+        return float(t[k - 1] + frac * (t[k] - t[k - 1]))
+    return float(t[-1] + (-float(x[-1])) / max(float(v[-1]), 0.5))
+
+
+NEWELL_WAVE_TIME_S = 1.0
+"""Wave time tau [s] of the prediction of vehicles that no plan covers: Newell's simplified
+car-following (Newell 2002), ``x_i(t) <= x_{i-1}(t - tau) - delta`` with ``delta`` the standstill
+spacing (leader's length + follower's minGap). 1 s is SUMO's default Krauss tau; with delta = 7.5 m
+it is a backward wave of 27 km/h, inside the range Newell gives."""
+
+
+def free_vehicle_prediction(t0: float, x0: float, v0: float, green_s: float, v_target: float,
+                             horizon_s: float, dt: float = 0.5, accel: float = 1.0,
+                             decel: float = 3.0, leader: AheadTrajectory | None = None,
+                             spacing_m: float = 7.5, wave_time_s: float = NEWELL_WAVE_TIME_S
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A simple prediction of a vehicle no plan covers (t, x, v): it tends to ``v_target`` at
+    ``accel``, and stops (braking at most ``decel``) before the stop line until ``green_s``.
+
+    With a ``leader`` (the predicted vehicle ahead of it) it also stays behind it by Newell's
+    rule, ``x(t) <= x_leader(t - tau) - spacing``, driving at the leader's speed of ``t - tau``
+    while the rule binds (a vehicle that starts closer keeps its gap rather than stopping), and
+    never closer than ``spacing`` to the leader's position at ``t``: it queues behind a stopped
+    leader instead of at the line, and leaves the queue one wave time after it."""
+    n = int(math.ceil(horizon_s / dt)) + 1
+    t = t0 + dt * np.arange(n)
+    x = np.empty(n)
+    v = np.empty(n)
+    x[0], v[0] = x0, max(0.0, v0)
+    if leader is not None:
+        newell_x, newell_v = leader.at(t - wave_time_s)
+        newell_x = newell_x - spacing_m
+        hard_x = leader.at(t)[0] - spacing_m
+    for k in range(1, n):
+        vk, xk = v[k - 1], x[k - 1]
+        a = min(max((v_target - vk) / dt, -decel), accel)  # np.clip costs 5 us a scalar call
+        if t[k - 1] < green_s and xk < 0.0:
+            room = max(-xk - 0.5, 0.0)                      # stop half a metre before the line
+            a = min(a, (math.sqrt(2.0 * decel * room) - vk) / dt)
+        vn = max(0.0, vk + a * dt)
+        xn = xk + 0.5 * (vk + vn) * dt
+        if t[k - 1] < green_s and xk < 0.0:
+            xn = min(xn, -0.5) if xk <= -0.5 else xk
+            if xn == xk:
+                vn = 0.0
+        if leader is not None and xn > newell_x[k]:
+            v_lead = float(newell_v[k])
+            xn = min(xn, max(float(newell_x[k]), xk + v_lead * dt), float(hard_x[k]))
+            xn, vn = max(xn, xk), min(vn, v_lead)
+            if xn == xk:
+                vn = 0.0
+        x[k], v[k] = xn, vn
+    return t, x, v
