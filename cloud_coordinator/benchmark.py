@@ -44,7 +44,7 @@ def paper_instance(n: int, seed: int, lead_x_m: float = -290.0) -> PlatoonSnapsh
     return PlatoonSnapshot(veh[0], tuple(veh[1:-1]), veh[-1])
 
 
-def _advance(plan, snap: PlatoonSnapshot, k: int) -> PlatoonSnapshot:
+def advance_snapshot(plan, snap: PlatoonSnapshot, k: int) -> PlatoonSnapshot:
     """The snapshot at node k of a plan's prediction (as if the plant followed it exactly)."""
     xs = [plan.lead_position[k], *plan.guided_positions[k], plan.trailing_position[k]]
     vs = [plan.lead_speed[k], *plan.guided_speeds[k], plan.trailing_speed[k]]
@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
             cold.append(p1.diagnostics)
             warm.append(p2.diagnostics)
             if not p1.fallback:
-                p3 = coord.plan(_advance(p1, snap, 1), signal, float(p1.t_grid[1]),
+                p3 = coord.plan(advance_snapshot(p1, snap, 1), signal, float(p1.t_grid[1]),
                                 warm_start=p1.warm_start)
                 shifted.append(p3.diagnostics)
         def summary(ds):
