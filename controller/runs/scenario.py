@@ -1,0 +1,246 @@
+"""The scenario of a run, checked and prepared before SUMO starts.
+
+:func:`check_scenario` refuses, once per batch, what every run on a scenario shares (the cfg, its
+network and additional files, the traffic light, the zones); :func:`prepare_scenario` resolves them
+for one run, derives the zones when the scenario has none, validates the demand
+(:func:`validate_demand`) and marks vehicle kinds with ``mpr``. Errors are :class:`InputError` lines
+naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sumo_scenarios import ScenarioError, scenario_path
+from sumo_scenarios.demand import mark_vehicle_kinds
+from sumo_scenarios.sumocfg import cfg_inputs, net_summary
+from sumo_scenarios.zones import derive_zones, write_zones
+
+from controller.errors import InputError
+from controller.runs.config import RunConfig
+from controller.snapshot import ZoneLayout
+
+__all__ = ["PreparedScenario", "check_scenario", "prepare_scenario", "read_net_summary",
+           "resolve_scenario_path", "validate_demand"]
+
+log = logging.getLogger(__name__)
+
+#: vehicle-like elements of a route file
+_VEHICLE_TAGS = ("vehicle", "trip", "flow")
+
+
+def read_net_summary(net_file: Path) -> tuple[set[str], list[str]]:
+    """(non-internal edge ids, traffic light ids) of a SUMO network; :class:`InputError` if bad."""
+    try:
+        return net_summary(net_file)
+    except ScenarioError as exc:
+        raise InputError(str(exc)) from None
+
+
+def _cfg_values(cfg: Path) -> dict[str, list[Path]]:
+    try:
+        return cfg_inputs(cfg)
+    except ScenarioError as exc:
+        raise InputError(str(exc)) from None
+
+
+def validate_demand(path: Path, net_edges: set[str], net_file: Path | str = "the network") -> int:
+    """Check a route file before SUMO sees it; return the number of vehicle/trip/flow elements.
+
+    Raises :class:`InputError` (one line naming the file and field) for a missing file, malformed XML,
+    duplicate vehicle ids, a route over an edge the net lacks, an unknown route id, or no vehicles.
+    """
+    if not path.is_file():
+        raise InputError(f"{path}: no such demand file (field 'demand')")
+    try:
+        root = ET.parse(str(path)).getroot()
+    except ET.ParseError as exc:
+        raise InputError(f"{path}: malformed XML ({exc})") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read demand file ({exc.strerror or exc})") from None
+    if root.tag not in ("routes", "additional"):
+        raise InputError(f"{path}: root element must be <routes>, got <{root.tag}>")
+
+    def check_edges(edges: str, what: str) -> None:
+        for edge in edges.split():
+            if edge not in net_edges:
+                raise InputError(f"{path}: {what} uses edge {edge!r} that {net_file} lacks (field 'edges')")
+
+    routes: set[str] = set()
+    for route in root.findall("route"):
+        check_edges(route.get("edges", ""), f"route {route.get('id')!r}")
+        routes.add(route.get("id", ""))
+    for dist in root.findall("routeDistribution"):
+        routes.add(dist.get("id", ""))
+        for route in dist.findall("route"):
+            check_edges(route.get("edges", ""), f"route {route.get('id')!r}")
+            routes.add(route.get("id", ""))
+    seen: set[str] = set()
+    count = 0
+    for el in root:
+        if el.tag not in _VEHICLE_TAGS:
+            continue
+        vid = el.get("id")
+        what = f"{el.tag} {vid!r}"
+        if not vid:
+            raise InputError(f"{path}: a <{el.tag}> has no id (field 'id')")
+        if vid in seen:
+            raise InputError(f"{path}: duplicate vehicle id {vid!r} (field 'id')")
+        seen.add(vid)
+        count += 1
+        for attr in ("from", "to"):
+            if el.get(attr):
+                check_edges(el.get(attr, ""), what)
+        if el.get("via"):
+            check_edges(el.get("via", ""), what)
+        for child in el.findall("route"):
+            check_edges(child.get("edges", ""), what)
+        ref = el.get("route")
+        if ref and ref not in routes:
+            raise InputError(f"{path}: {what} refers to route {ref!r} not defined in the file (field 'route')")
+    if count == 0:
+        raise InputError(f"{path}: the demand has no vehicles (no <vehicle>, <trip> or <flow>)")
+    return count
+
+
+# --- scenario preparation --------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PreparedScenario:
+    sumocfg: Path
+    net_file: Path
+    additional_files: tuple[Path, ...]
+    zones_json: Path
+    tls_id: str
+    demand_file: Path
+    vehicles_in_demand: int
+
+
+def _demand_edges(demand: str) -> set[str]:
+    """Edges a route file names (routes, from/to/via); empty if it cannot be read (checked later)."""
+    try:
+        root = ET.parse(str(Path(demand).expanduser())).getroot()
+    except (ET.ParseError, OSError):
+        return set()
+    edges: set[str] = set()
+    for el in root.iter():
+        for attr in ("edges", "from", "to", "via"):
+            edges.update((el.get(attr) or "").split())
+    return edges
+
+
+def _check_zone_lengths(zoneset: Any, net: Path, demand: str) -> None:
+    """Refuse a derived CZ shorter than asked for on an approach the demand uses.
+
+    An approach shorter than CZ + OZ only shortens the OZ (observation; logged by
+    :func:`sumo_scenarios.zones.derive_zones`); an approach shorter than the CZ would put platoon
+    formation (t_0) at the approach's start, so it is an error.
+    """
+    used = _demand_edges(demand)
+    for z in zoneset.zones:
+        if z.cz_length_m >= zoneset.cz_length_m - 1e-6:
+            continue
+        edges = {lane.rpartition("_")[0] for lane in (*z.cz_lanes, *z.oz_lanes)}
+        if not used or edges & used:
+            raise InputError(f"{net}: approach lane {z.lane!r} has only {z.cz_length_m:g} m before the stop "
+                             f"line, shorter than the CZ (field 'cz_length_m' = {zoneset.cz_length_m:g})")
+
+
+def resolve_scenario_path(name_or_path: str) -> Path:
+    try:
+        return Path(scenario_path(name_or_path)).resolve()
+    except ScenarioError as exc:
+        raise InputError(str(exc)) from None
+
+
+@dataclass(frozen=True)
+class _ScenarioFiles:
+    cfg: Path
+    net: Path
+    edges: frozenset[str]
+    additionals: tuple[Path, ...]
+    layout: Any
+    """The scenario's own ZoneLayout, or None when the zones are to be derived for ``tls``."""
+    zones_json: Path | None
+    tls: str
+
+
+def _scenario_files(config: RunConfig) -> _ScenarioFiles:
+    """The checks of a scenario that every run of a batch shares: the cfg, its net-file and
+    additional files, the traffic light, the zones. Raises :class:`InputError`; writes nothing."""
+    cfg = resolve_scenario_path(config.scenario)
+    values = _cfg_values(cfg)
+    if "net-file" not in values:
+        raise InputError(f"{cfg}: the configuration has no net-file (field 'net-file')")
+    net = values["net-file"][0]
+    edges, tls_ids = read_net_summary(net)
+    if config.tls_id is not None and config.tls_id not in tls_ids:
+        raise InputError(f"{net}: unknown traffic light {config.tls_id!r} (field 'tls'; "
+                         f"known: {', '.join(tls_ids) or 'none'})")
+    additionals = list(values.get("additional-files", []))
+    for add in additionals:
+        if not add.is_file():
+            raise InputError(f"{cfg}: additional file {add} does not exist (field 'additional-files')")
+
+    for add in additionals:
+        if add.name.endswith(".add.xml"):
+            candidate = add.with_name(add.name[: -len(".add.xml")] + ".json")
+            if candidate.is_file():
+                lay = ZoneLayout.from_json(candidate)
+                if config.tls_id is None or lay.tls_id == config.tls_id:
+                    return _ScenarioFiles(cfg, net, frozenset(edges), tuple(additionals), lay,
+                                          candidate, lay.tls_id)
+    if config.tls_id is not None:
+        tls = config.tls_id
+    elif len(tls_ids) == 1:
+        tls = tls_ids[0]
+    elif not tls_ids:
+        raise InputError(f"{net}: the network has no traffic light (field 'tls')")
+    else:
+        raise InputError(f"{net}: the network has {len(tls_ids)} traffic lights "
+                         f"({', '.join(tls_ids)}); choose one with --tls (field 'tls')")
+    return _ScenarioFiles(cfg, net, frozenset(edges), tuple(additionals), None, None, tls)
+
+
+def check_scenario(config: RunConfig) -> None:
+    """Check what every run of a batch on this scenario shares, before any run starts (a batch
+    refuses a bad scenario once, with exit status 2, instead of failing each run). Raises
+    :class:`InputError` naming the file and the field; writes nothing."""
+    _scenario_files(config)
+
+
+def prepare_scenario(config: RunConfig, work_dir: Path) -> PreparedScenario:
+    """Resolve the scenario, its zones (derived into ``work_dir`` when the cfg has none) and the demand."""
+    files = _scenario_files(config)
+    cfg, net, edges = files.cfg, files.net, files.edges
+    additionals = list(files.additionals)
+    layout, zones_json = files.layout, files.zones_json
+    if layout is None:
+        tls = files.tls
+        try:
+            zoneset = derive_zones(net, tls, cz_length_m=config.cz_length_m, oz_length_m=config.oz_length_m)
+            add_file, zones_json = write_zones(zoneset, work_dir / "zones.add.xml")
+        except ScenarioError as exc:
+            raise InputError(str(exc)) from None
+        _check_zone_lengths(zoneset, net, config.demand)
+        additionals.append(Path(add_file).resolve())
+        zones_json = Path(zones_json).resolve()
+        layout = ZoneLayout.from_json(zones_json)
+    else:
+        shutil.copyfile(zones_json, work_dir / "zones.json")
+
+    demand = Path(config.demand).expanduser().resolve()
+    n_vehicles = validate_demand(demand, edges, net)
+    if config.mpr is not None:
+        marked = work_dir / "demand.rou.xml"
+        try:
+            mark_vehicle_kinds(demand, marked, config.mpr, config.seed)
+        except ScenarioError as exc:
+            raise InputError(str(exc)) from None
+        demand = marked
+    return PreparedScenario(cfg, net, tuple(additionals), Path(zones_json), layout.tls_id, demand, n_vehicles)
