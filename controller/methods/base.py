@@ -22,6 +22,7 @@ Register with::
 
 from __future__ import annotations
 
+import importlib
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -113,11 +114,37 @@ def register_method(cls: type[Method]) -> type[Method]:
 
 
 def get_method(name: str) -> type[Method]:
+    """The method class registered as ``name``, or a user's own ``module:Class`` (imported here).
+
+    ``module:Class`` lets a batch run a method that no built-in module registers: every batch
+    worker (a spawned process, which does not see a registry filled in the parent) imports it again
+    by name. The module must be importable where the run executes (on ``sys.path`` or installed).
+    """
+    if ":" in name:
+        return _load_method_class(name)
     try:
         return _REGISTRY[name]
     except KeyError:
-        raise ConfigError(f"--method: unknown method {name!r} (known: {', '.join(available_methods())})"
-                          ) from None
+        raise ConfigError(f"--method: unknown method {name!r} (known: {', '.join(available_methods())}; "
+                          f"or module:Class of your own Method subclass)") from None
+
+
+def _load_method_class(spec: str) -> type[Method]:
+    module_name, _, class_name = spec.partition(":")
+    if not module_name or not class_name:
+        raise ConfigError(f"--method: {spec!r} is not of the form module:Class")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ConfigError(f"--method: cannot import module {module_name!r} of {spec!r} ({exc})") from None
+    cls = getattr(module, class_name, None)
+    if cls is None:
+        raise ConfigError(f"--method: module {module_name!r} has no attribute {class_name!r} (of {spec!r})")
+    if not (isinstance(cls, type) and issubclass(cls, Method)):
+        raise ConfigError(f"--method: {spec!r} is not a Method subclass (got {type(cls).__name__})")
+    if not cls.name:
+        raise ConfigError(f"--method: {spec!r} has no 'name' (set the class attribute name)")
+    return cls
 
 
 def available_methods() -> tuple[str, ...]:

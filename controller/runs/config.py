@@ -18,6 +18,8 @@ from typing import Any, Mapping
 from cloud_coordinator.params import ParameterError, Params, unknown_parameter_message
 
 from controller.errors import ConfigError
+from controller.faults import parse_faults
+from controller.methods import get_method
 
 __all__ = ["RunConfig", "load_config_file", "config_from_mapping", "parse_param_overrides",
            "DEFAULT_STEP_LENGTH_S", "PAPER_STEP_LENGTH_S", "MIN_STEP_LENGTH_S", "MAX_SEED", "MAX_END_S"]
@@ -133,9 +135,7 @@ class RunConfig:
         if not isinstance(self.faults, Mapping):
             raise bad("faults", "expected a mapping")
         object.__setattr__(self, "faults", dict(self.faults))
-        from controller.faults import parse_faults
         parse_faults(self.faults, "RunConfig.faults")
-        from controller.methods import get_method  # late import: methods import config-free modules only
         get_method(self.method)
 
     def replace(self, **changes: Any) -> "RunConfig":

@@ -61,13 +61,15 @@ class RunResult:
 
 
 def run_name(config: RunConfig) -> str:
-    """``<demand stem>__<method>__seed<S>`` (the demand file name without ``.rou.xml``/``.xml``)."""
+    """``<demand stem>__<method>__seed<S>`` (the demand file name without ``.rou.xml``/``.xml``; a
+    ``module:Class`` method as ``module.Class``)."""
     name = Path(config.demand).name
     for suffix in (".rou.xml", ".xml", ".rou"):
         if name.endswith(suffix):
             name = name[: -len(suffix)]
             break
-    return f"{name}__{config.method}__seed{config.seed}"
+    method = config.method.replace(":", ".")  # a user's module:Class; SUMO reads ':' in paths as a port
+    return f"{name}__{method}__seed{config.seed}"
 
 
 def sumo_command(config: RunConfig, prep: PreparedScenario, work_dir: Path) -> list[str]:
