@@ -27,6 +27,7 @@ import traci
 from cloud_coordinator.params import Params
 
 from controller.actuator import Actuator
+from controller.faults import FaultInjector, parse_faults
 from controller.blov import BLOV_SOURCE, BlovDriver
 from controller.methods import Method, MethodContext, create_method
 from controller.recorder import Recorder
@@ -93,7 +94,6 @@ class ControllerListener(traci.StepListener):
         self._started = False
         self.snapshot: Snapshot | None = None
         self.steps = 0
-        from controller.faults import FaultInjector, parse_faults
         spec = parse_faults(faults)
         self.faults = FaultInjector(sim, spec) if spec is not None else None
 

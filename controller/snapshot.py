@@ -13,6 +13,7 @@ SUMO's leader/follower gaps with :func:`controller.blov.headway_from_leader_gap`
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import types
@@ -142,7 +143,6 @@ class ZoneLayout:
     @classmethod
     def from_json(cls, path: str | Path) -> "ZoneLayout":
         """Read a ``X.zones.json`` file (format of docs/CONTRACTS.md)."""
-        import json
         path = Path(path)
         try:
             data = json.loads(path.read_text(encoding="utf-8"))

@@ -12,6 +12,7 @@ import contextlib
 import logging
 import multiprocessing
 import os
+import shutil
 import signal
 import tempfile
 import threading
@@ -19,6 +20,8 @@ from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_complet
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Iterable, Sequence
+
+from tqdm import tqdm
 
 from controller.runs.config import RunConfig
 from controller.errors import ConfigError, OutputError, RunInterrupted
@@ -86,7 +89,6 @@ def check_output_dir(out_dir: str | Path, names: Iterable[str], overwrite: bool)
 def _remove_stale_partials(out: Path) -> None:
     """Remove the work folders of this machine's runs whose process is gone (killed: SIGKILL, a
     power cut, a crashed worker). Live runs' folders and other machines' are left alone."""
-    import shutil
     host = this_host()
     for entry in out.iterdir():
         m = PARTIAL_NAME.match(entry.name)
@@ -135,7 +137,6 @@ def run_batch(specs: Sequence[RunSpec], jobs: int = 1, executor: Executor | None
     previous_term = _raise_on_sigterm()
     try:
         if progress:
-            from tqdm import tqdm
             bar = tqdm(total=len(specs), unit="run", desc="runs", dynamic_ncols=True)
         running: set[Future] = set()
         while waiting or running:

@@ -213,7 +213,7 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: cannot read config file ({exc.strerror or exc})") from None
     try:
         if path.suffix.lower() == ".toml":
-            import tomllib
+            import tomllib  # late: Python 3.11+ only (3.10 reads JSON configs)
             data = tomllib.loads(text)
         else:
             data = json.loads(text)

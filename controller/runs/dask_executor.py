@@ -57,7 +57,9 @@ from typing import Any, Callable, Mapping, Sequence
 from xml.sax.saxutils import escape as _xml_escape
 
 from controller.errors import ConfigError, ControllerError, InputError, OutputError
-from controller.runs.runner import RunResult, RunSpec, execute_run, run_name
+from controller.runs.runner import RunResult, RunSpec, _clean_nan, _finalize, _write_json, execute_run, run_name
+from controller.runs.scenario import resolve_scenario_path
+from controller.runs.staging import partial_sibling
 
 __all__ = ["DaskRunExecutor", "connect", "dashboard_link", "DEFAULT_MAX_INPUT_MB", "MAX_ATTEMPTS",
            "MISSING_DASK_MESSAGE"]
@@ -185,7 +187,6 @@ class _Packer:
         self._lock = threading.Lock()
 
     def pack(self, spec: RunSpec) -> _Package:
-        from controller.runs.scenario import resolve_scenario_path
         config = spec.config
         name = run_name(config)
         if config.gui:
@@ -434,8 +435,6 @@ def _translate_json(obj: Any, pairs: Sequence[tuple[str, str]]) -> Any:
 
 def _write_run_folder(spec: RunSpec, outcome: _Outcome, origin_root: str) -> Path:
     """Unpack a worker's run folder into ``spec.out_dir`` atomically, paths mapped to this machine."""
-    from controller.runs.runner import _clean_nan, _finalize, _write_json
-    from controller.runs.staging import partial_sibling
     name = run_name(spec.config)
     out_dir = Path(spec.out_dir).expanduser().resolve()
     final = out_dir / name

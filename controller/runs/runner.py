@@ -9,6 +9,7 @@ is renamed into place only when the run completed; a failed run leaves no folder
 from __future__ import annotations
 
 import contextlib
+import csv
 import dataclasses
 import json
 import logging
@@ -24,11 +25,16 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterator
 
+from controller.actuator import CommandOutcome
+from controller.plugin import ControllerListener
 from controller.runs.config import RunConfig
+from controller.runs.run_folder import (aggregate, package_versions, parse_statistics, parse_tripinfo,
+                                        vehicle_rows, write_vehicles_csv)
 from controller.errors import ControllerError, OutputError, RunInterrupted, SimulationError
 from controller.methods import create_method
 from controller.runs.scenario import PreparedScenario, prepare_scenario
 from controller.runs.staging import partial_sibling, swap_into_place
+from controller.snapshot import ZoneLayout
 from sumo_scenarios.sumocfg import sumo_binary
 
 __all__ = ["RunSpec", "RunResult", "run_name", "execute_run", "run_one", "sumo_command"]
@@ -146,11 +152,11 @@ def _redirected_output(path: Path, enabled: bool) -> Iterator[None]:
 
 def _simulate(config: RunConfig, prep: PreparedScenario, cmd: list[str], work_dir: Path,
               trace: bool, method: Any = None) -> dict[str, Any]:
+    # late: only the process that runs a simulation loads SUMO (libsumo runs one per process)
     if config.gui or config.use_traci:
         import traci as sim
     else:
         import libsumo as sim
-    from controller.plugin import ControllerListener
     try:
         sim.start(cmd)
     except Exception as exc:  # libsumo.TraCIException / FatalTraCIError, traci.FatalTraCIError
@@ -187,7 +193,6 @@ def _simulate(config: RunConfig, prep: PreparedScenario, cmd: list[str], work_di
 
 
 def ZoneLayout_from(prep: PreparedScenario):  # noqa: N802 - tiny factory
-    from controller.snapshot import ZoneLayout
     return ZoneLayout.from_json(prep.zones_json)
 
 
@@ -216,8 +221,6 @@ def _clean_nan(obj: Any) -> Any:
 
 def run_one(spec: RunSpec) -> Path:
     """Run one simulation and return its final folder; raises :class:`ControllerError` on failure."""
-    from controller.runs.run_folder import aggregate, package_versions, parse_statistics, parse_tripinfo, vehicle_rows, \
-        write_vehicles_csv
     config = spec.config
     name = run_name(config)
     out_dir = Path(spec.out_dir).expanduser().resolve()
@@ -286,8 +289,6 @@ def run_one(spec: RunSpec) -> Path:
 
 
 def _write_trace(trace: list, path: Path) -> None:
-    import csv
-    from controller.actuator import CommandOutcome
     with open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(CommandOutcome._fields)
