@@ -1,60 +1,10 @@
 """Closed-loop platoon control in SUMO: the methods ``1+n+1`` and ``1+n``.
 
-``1+n+1`` and ``1+n`` (:class:`PlatoonMethod`) plug the :class:`cloud_coordinator.Coordinator`
-into the per-step controller:
-
-1. **Formation.** When a CAV that leads no platoon is in a CZ (normally the step it crosses from
-   the OZ into the CZ, the paper's t_0), the platoon behind it is formed from the live snapshot
-   with :func:`cloud_coordinator.form_platoons` (``1+n+1``: lead CAV, guided vehicles, trailing
-   CAV = the next CAV behind; ``1+n``: lead CAV and the vehicles up to the next CAV). Vehicles
-   already in another active platoon are not taken. At most one new platoon per approach and step.
-2. **Signal.** The green windows of the lead's link are read from the traffic light's program
-   (:func:`controller.signal.link_green_windows`, not a hard-coded cycle).
-3. **Platoon ahead.** The vehicle directly ahead of the lead is predicted: from its own platoon's
-   plan when it has one (planned CAV or predicted guided vehicle), otherwise by a simple model
-   (towards v*, held at the line until its green, and queued behind the vehicles ahead of it by
-   Newell's simplified car-following, :data:`NEWELL_WAVE_TIME_S`). The prediction goes to the
-   OCP, which keeps the lead at SUMO's Krauss safe gap behind it (a soft constraint), and the
-   green window handed to eq. 22 starts no earlier than its arrival plus one equilibrium headway
-   time d*/v*, nor earlier than the lead's own fastest arrival with a_max.
-4. **Plan** (eq. 8-22, :meth:`Coordinator.plan`), then each simulation step the controlled CAVs get
-   ``setSpeed(plan speed at the end of the next step)`` with SUMO's checks on (speedMode 31); each
-   step where SUMO overrode the command is counted by the actuator under the method's name.
-   Guided CAVs (not platoon ends) are driven by BLOV like the HDVs, as the paper treats them.
-5. **Re-planning.** ``replan_period_s`` = None: one plan per platoon (the paper's); a number: a
-   receding horizon, re-planning from the measured state every period with a warm start (the
-   platoon is re-formed from the snapshot; the warm start is used when its members are unchanged).
-   **Event-triggered** receding horizon: with ``replan_tolerance_m`` and/or
-   ``replan_tolerance_mps`` as well, the check every period re-plans only when the measured
-   state has left the plan: a member's position or speed differs from the plan (CAVs) or its
-   prediction (guided vehicles) by more than the tolerance, or the platoon formed from the
-   snapshot has other members than the plan's. Otherwise the plan is kept until the next check
-   (counted as ``replans_skipped``; the causes of the re-plans as ``replan_triggers``).
-   Either way a platoon whose lead is still before the stop line more than ``missed_window_s``
-   after its t_f is re-planned for the next window, unless the lead is within
-   ``min_plan_distance_m`` of the stop line: then its CAVs are handed to SUMO until it crosses.
-   Nothing is planned that close to the line (no new platoon, re-plan or retry either).
-6. **End.** The plan ends when the lead leaves the CZ (crosses into the junction, or leaves the
-   approach): lead and trailing CAV go back to SUMO's car-following model. A trailing CAV that
-   disappears turns the platoon into a ``1+n`` one (the lead keeps its plan); a lead that
-   disappears ends the platoon. By default the members of an ended platoon do not lead a new
-   one (one plan per platoon, as in the paper); ``members_lead_again`` lets a released CAV still
-   in the CZ lead the vehicles behind it.
-
-**Safe fallback.** A plan flagged ``fallback`` by the coordinator (solver failure, infeasible
-result, time budget) is not followed: its CAVs are handed to SUMO's own car-following model,
-which obeys the signal and keeps safe gaps, the event is counted, and planning is retried after
-``retry_period_s`` while the lead is still far enough from the stop line. A re-plan that falls back releases
-CAVs that were following the previous plan (``setSpeed(-1)``: they do not keep the last commanded
-speed). A planner that raises is treated the same way (reason ``exception:<type>``); nothing
-reaches the simulation loop as an exception. ``max_iter`` (IPOPT iterations, null = ``SolverOptions.max_iter``,
-300) and ``time_budget_s`` bound a solve, e.g. ``max_iter: 0`` forces every solve to fail.
-
-**Recording.** ``record_problems: true`` writes every coordinator call's inputs (platoon, signal
-window, vehicle ahead, which earlier plan gave the warm start) and outcome to
-``plan_problems.jsonl`` in the run folder (:mod:`cloud_coordinator.problems`), so that the solver
-can be measured offline on the problems the closed loop posed
-(``python -m cloud_coordinator.benchmark --replay FILE``).
+:class:`PlatoonMethod` plugs the :class:`cloud_coordinator.Coordinator` into the per-step controller:
+it forms a platoon when a lead CAV is in a CZ, plans it from the signal and the vehicle ahead,
+follows the plan with ``setSpeed`` (SUMO's checks on), re-plans, ends it when the lead leaves the CZ,
+and falls back to SUMO's car-following model when a plan fails. The steps, the options and the
+recording of planning problems: docs/methods.md.
 """
 
 from __future__ import annotations
