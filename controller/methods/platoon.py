@@ -172,7 +172,7 @@ def _check_platoon_options(method: str, opts: Mapping[str, Any]) -> None:
 
 
 class PlatoonMethod(Method):
-    """Base of the ``1+n+1`` and ``1+n`` closed-loop methods (see the module docstring)."""
+    """Base of the ``1+n+1`` and ``1+n`` closed-loop methods (docs/methods.md)."""
 
     coordinator_method: ClassVar[str] = "1+n+1"
     control_period_s = None

@@ -74,7 +74,7 @@ MISSING_DASK_MESSAGE = ("--executor dask needs the optional dask extra (dask and
                         "pip install .[dask]")
 
 #: The folder holding the ``controller`` package (put on the run process's PYTHONPATH).
-_PACKAGE_PARENT = str(Path(__file__).resolve().parent.parent)
+_PACKAGE_PARENT = str(Path(__file__).resolve().parents[2])  # the folder holding controller/
 #: Input files at least this large (compressed) travel as one shared dask task per batch, which every run
 #: depending on them fetches (and the scheduler recomputes if its worker is lost); smaller ones ride
 #: inside each run's task.
