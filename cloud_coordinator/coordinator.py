@@ -440,7 +440,7 @@ class Coordinator:
                 u.append(ut)
             u = np.array(u)
             controls.append(u)
-            x = _rk4_numpy(model, x, u, dt, 8)
+            x = model.step(x, u, dt, 8)
             states.append(x.copy())
         states_arr, controls_arr = np.array(states), np.array(controls)
         if diag is None:
@@ -450,23 +450,6 @@ class Coordinator:
                               "total_time_s": time.perf_counter() - t_start})
         return self._make_plan(snapshot, model, t_grid, states_arr, controls_arr,
                                t_f if np.isfinite(t_f) else t_grid[-1], diag, True, None, ahead)
-
-
-def _rk4_numpy(model: PlatoonModel, x: np.ndarray, u: np.ndarray, dt: float,
-               substeps: int) -> np.ndarray:
-    m = model.n_vehicles
-
-    def f(s):
-        return np.concatenate([s[m:], np.asarray(model.accelerations(s, u), float)])
-
-    h = dt / substeps
-    for _ in range(substeps):
-        k1 = f(x)
-        k2 = f(x + h / 2 * k1)
-        k3 = f(x + h / 2 * k2)
-        k4 = f(x + h * k3)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
 
 
 def _fuel_smoothing_error(model: PlatoonModel, traj: OcpTrajectory, horizon: float,

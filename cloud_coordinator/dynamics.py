@@ -29,6 +29,30 @@ from .models import akcelik_fuel_rate, ov_backward, ov_backward_free, ov_forward
 from .params import Params
 
 
+def rk4_step(f, y, h):
+    """One classical Runge-Kutta (RK4) step of ``y' = f(y)`` of length ``h``.
+
+    The one RK4 of the package: the same code for numpy arrays and CasADi expressions. ``y``
+    (and ``f(y)``) may also be a tuple of them, integrated part by part, e.g. positions, speeds
+    and fuel of many particles at once. A quadrature (a part nothing depends on, e.g. the fuel
+    used) is integrated with the same weights by adding it to ``y``.
+    """
+    k1 = f(y)
+    k2 = f(_plus(y, h / 2, k1))
+    k3 = f(_plus(y, h / 2, k2))
+    k4 = f(_plus(y, h, k3))
+    if isinstance(y, tuple):
+        return tuple(yi + h / 6 * (a + 2 * b + 2 * c + d) for yi, a, b, c, d in zip(y, k1, k2, k3, k4))
+    return y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _plus(y, c, k):
+    """``y + c * k`` (part by part for a tuple)."""
+    if isinstance(y, tuple):
+        return tuple(yi + c * ki for yi, ki in zip(y, k))
+    return y + c * k
+
+
 @dataclass(frozen=True)
 class PlatoonModel:
     """Structure and dynamics of one platoon (see module docstring).
@@ -133,9 +157,9 @@ class PlatoonModel:
     def integrator(self, substeps: int, smooth_eps: float | None) -> ca.Function:
         """One control interval: ``F(X, U, dt) -> (X_next, fuel_mL)``.
 
-        Explicit RK4 with ``substeps`` equal sub-steps of length dt/substeps, the control held
-        constant (zero-order hold). The fuel integral uses the rectangle rule at each sub-step's
-        start. ``dt`` is symbolic so one NLP serves every horizon length.
+        :func:`rk4_step` with ``substeps`` equal sub-steps of length dt/substeps, the control
+        held constant (zero-order hold). The fuel integral uses the rectangle rule at each
+        sub-step's start. ``dt`` is symbolic so one NLP serves every horizon length.
         """
         if substeps < 1:
             raise ValueError(f"substeps: must be >= 1, got {substeps!r}")
@@ -144,17 +168,28 @@ class PlatoonModel:
         h = dt / substeps
         xk = X
         fuel = 0
-        f = self.ode
+        ode = self.ode
         fuel_rate = self.fuel_function(smooth_eps)
         for _ in range(substeps):
             fuel = fuel + h * fuel_rate(xk, U)
-            k1 = f(xk, U)
-            k2 = f(xk + h / 2 * k1, U)
-            k3 = f(xk + h / 2 * k2, U)
-            k4 = f(xk + h * k3, U)
-            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            xk = rk4_step(lambda s: ode(s, U), xk, h)
         return ca.Function("platoon_step", [X, U, dt], [xk, fuel], ["X", "U", "dt"],
                            ["X_next", "fuel"])
+
+    def step(self, state: np.ndarray, control: np.ndarray, dt: float,
+             substeps: int) -> np.ndarray:
+        """Numeric twin of :meth:`integrator`'s state (no fuel): the state after ``dt`` [s]
+        under the constant ``control``, by ``substeps`` RK4 sub-steps (no CasADi call)."""
+        m = self.n_vehicles
+
+        def f(s):
+            return np.concatenate([s[m:], np.asarray(self.accelerations(s, control), float)])
+
+        x = np.asarray(state, float)
+        h = dt / substeps
+        for _ in range(substeps):
+            x = rk4_step(f, x, h)
+        return x
 
     # --- numpy helpers --------------------------------------------------------------------
     def split(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

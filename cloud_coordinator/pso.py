@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .dynamics import rk4_step
 from .models import akcelik_fuel_rate, krauss_required_gap, ov_backward, ov_backward_free, ov_forward
 from .ocp import PlatoonOCP
 
@@ -75,21 +76,14 @@ class PenaltyObjective:
         h = self.dt / self.substeps
         for k in range(self.N):
             u = U[:, k, :]
+
+            def f(y):                  # y = (positions, speeds, fuel): fuel as an RK4 quadrature
+                _, v, _ = y
+                acc = self._acc(y[0], v, u)
+                return v, acc, self._fuel_rate(v, acc)
+
             for _ in range(self.substeps):
-                a1 = self._acc(x, v, u)
-                r1 = self._fuel_rate(v, a1)
-                x2, v2 = x + h / 2 * v, v + h / 2 * a1
-                a2 = self._acc(x2, v2, u)
-                r2 = self._fuel_rate(v2, a2)
-                x3, v3 = x + h / 2 * v2, v + h / 2 * a2
-                a3 = self._acc(x3, v3, u)
-                r3 = self._fuel_rate(v3, a3)
-                x4, v4 = x + h * v3, v + h * a3
-                a4 = self._acc(x4, v4, u)
-                r4 = self._fuel_rate(v4, a4)
-                x = x + h / 6 * (v + 2 * v2 + 2 * v3 + v4)
-                v = v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
-                fuel = fuel + h / 6 * (r1 + 2 * r2 + 2 * r3 + r4)
+                x, v, fuel = rk4_step(f, (x, v, fuel), h)
             xs.append(x)
             vs.append(v)
         return np.stack(xs, axis=1), np.stack(vs, axis=1), fuel

@@ -21,7 +21,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .dynamics import PlatoonModel
+from .dynamics import PlatoonModel, rk4_step
 from .ocp import (NlpAssembly, OcpLayout, OcpOptions, OcpTrajectory, PlatoonOCP, _Block,
                   finish_nlp, parameter_vector, radau_scheme)
 
@@ -45,17 +45,12 @@ class ShootingOCP(PlatoonOCP):
         ode = mdl.ode
         fuel_rate = mdl.fuel_function(opt.fuel_smooth_eps, opt.fuel_smooth_eps_accel)
 
-        def f(x):
-            return ode(x, U), fuel_rate(x, U)
+        def f(y):                      # y = (X, fuel): the fuel as an RK4 quadrature
+            return ode(y[0], U), fuel_rate(y[0], U)
 
         xk, fuel = X, 0
         for _ in range(q):
-            k1, r1 = f(xk)
-            k2, r2 = f(xk + h / 2 * k1)
-            k3, r3 = f(xk + h / 2 * k2)
-            k4, r4 = f(xk + h * k3)
-            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            fuel = fuel + h / 6 * (r1 + 2 * r2 + 2 * r3 + r4)
+            xk, fuel = rk4_step(f, (xk, fuel), h)
         return ca.Function("platoon_shoot", [X, U, dt], [xk, fuel], ["X", "U", "dt"],
                            ["X_next", "fuel"])
 
