@@ -578,12 +578,20 @@ class PlatoonOCP:
                 w[blk.start:blk.start + blk.size] = np.asarray(val)[kept]
         return w
 
-    def unpack(self, w: np.ndarray) -> OcpTrajectory:
+    def unpack_nodes(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """(node states (N+1, n_states), controls (N, n_controls), slacks per family) of a
+        decision vector: the part of :meth:`unpack` every transcription shares."""
         lay = self.layout
         w = np.asarray(w, float).reshape(-1)
         states = np.array([blk.take(w) for blk in lay.x])
         controls = np.array([blk.take(w) for blk in lay.u])
         slacks = {fam: np.array([blk.take(w) for blk in blks]) for fam, blks in lay.s.items()}
+        return states, controls, slacks
+
+    def unpack(self, w: np.ndarray) -> OcpTrajectory:
+        lay = self.layout
+        w = np.asarray(w, float).reshape(-1)
+        states, controls, slacks = self.unpack_nodes(w)
         d = self.options.collocation_degree
         inner = np.zeros((len(lay.z), d - 1, self.model.n_states))
         kept = self._guided_state_indices

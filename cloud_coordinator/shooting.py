@@ -146,12 +146,7 @@ class ShootingOCP(PlatoonOCP):
         return w
 
     def unpack(self, w: np.ndarray) -> OcpTrajectory:
-        lay = self.layout
-        w = np.asarray(w, float).reshape(-1)
-        states = np.array([blk.take(w) for blk in lay.x])
-        controls = np.array([blk.take(w) for blk in lay.u])
-        slacks = {fam: np.array([blk.take(w) for blk in blks]) for fam, blks in lay.s.items()}
-        return OcpTrajectory(states, controls, slacks, None)
+        return OcpTrajectory(*self.unpack_nodes(w), None)
 
 
 class StagewiseCollocationOCP(PlatoonOCP):
@@ -239,9 +234,8 @@ class StagewiseCollocationOCP(PlatoonOCP):
         return w
 
     def unpack(self, w: np.ndarray) -> OcpTrajectory:
-        tr = ShootingOCP.unpack(self, w)
         w = np.asarray(w, float).reshape(-1)
         d = self.options.collocation_degree
         inner = np.array([[blk.take(w) for blk in zb] for zb in self.layout.z]).reshape(
             len(self.layout.z), d - 1, self.model.n_states)
-        return OcpTrajectory(tr.states, tr.controls, tr.slacks, inner)
+        return OcpTrajectory(*self.unpack_nodes(w), inner)
