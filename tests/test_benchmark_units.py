@@ -1,21 +1,21 @@
-"""Pure helpers of scripts/benchmark.py (no solver, no SUMO)."""
+"""Pure helpers of the benchmark (controller.analysis.benchmark, scripts/benchmark.py; no solver, no SUMO)."""
 
 from __future__ import annotations
 
-import importlib.util
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
+
+from controller.analysis import benchmark as benchmark_module
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(scope="module")
 def benchmark():
-    spec = importlib.util.spec_from_file_location("benchmark_script", ROOT / "scripts" / "benchmark.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return benchmark_module
 
 
 def test_growth_exponent_is_the_log_log_slope(benchmark):
@@ -46,9 +46,6 @@ def test_solve_time_summary_counts_missed_deadlines():
 
 
 # ------------------------------------------------------------------ options and --out, before any work
-
-import subprocess  # noqa: E402
-import sys  # noqa: E402
 
 SCRIPT = ROOT / "scripts" / "benchmark.py"
 

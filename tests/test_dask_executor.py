@@ -16,14 +16,14 @@ import threading
 import time
 from pathlib import Path
 
+import distributed  # the dask extra: part of the dev install, so a missing one is a failure
+import psutil
 import pytest
 
-distributed = pytest.importorskip("distributed")
-psutil = pytest.importorskip("psutil")
-
-from controller.runs.batch import build_specs, run_batch  # noqa: E402
-from controller.runs.config import RunConfig  # noqa: E402
-from controller.errors import ConfigError, InputError  # noqa: E402
+from controller.errors import ConfigError, InputError
+from controller.runs import cli
+from controller.runs.batch import build_specs, run_batch
+from controller.runs.config import RunConfig
 
 pytestmark = [pytest.mark.sumo]
 
@@ -275,24 +275,12 @@ def test_dashboard_link_is_loopback(client):
     assert link is not None and link.startswith("http://127.0.0.1:")
 
 
-def _load_cli():
-    import importlib.util
-    path = ROOT / "scripts" / "run_batch.py"
-    if "--executor" not in path.read_text(encoding="utf-8"):
-        pytest.skip("scripts/run_batch.py has no --executor option yet")
-    spec = importlib.util.spec_from_file_location("run_batch_cli", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def _summary_without_wall(text: str) -> list[list[str]]:
     rows = [ln.split() for ln in text.strip().splitlines()]
     return [row[:2] + row[3:] if len(row) >= 8 else row for row in rows]
 
 
 def test_cli_local_and_dask_give_the_same_batch(client, tmp_path, capsys, chdir_root):
-    cli = _load_cli()
     common = ["--scenario", "intersection", "--demand", "sumo_scenarios/intersection/platoons.rou.xml",
               "sumo_scenarios/intersection/flows.rou.xml", "--end", str(END_S), "--mpr", "0.5",
               "--no-progress"]
@@ -315,7 +303,6 @@ def test_cli_local_and_dask_give_the_same_batch(client, tmp_path, capsys, chdir_
 
 
 def test_cli_refuses_dask_without_scheduler(tmp_path, capsys, chdir_root):
-    cli = _load_cli()
     rc = cli.main(["--scenario", "intersection", "--demand", "sumo_scenarios/intersection/platoons.rou.xml",
                    "--executor", "dask", "--out", str(tmp_path / "o"), "--no-progress"])
     err = capsys.readouterr().err

@@ -3,13 +3,13 @@ half-written run folder; a batch goes on with the other runs and lists the failu
 
 Per-run inputs (scenario, network, demand, zones) are checked by :func:`controller.runs.runner.run_one`
 before SUMO starts (called in-process here: no simulation runs); options and config files by
-``scripts/run_batch.py`` (exit 2). One batch with a good run among bad ones runs real SUMO.
+``controller.runs.cli`` (scripts/run_batch.py; exit 2). One batch with a good run among bad ones
+runs real SUMO.
 (Existing coverage not repeated: tests/test_controller_config.py, test_batch_cli.py, test_scenarios_*.)
 """
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import re
 import shutil
@@ -19,8 +19,9 @@ from pathlib import Path
 
 import pytest
 
-from controller.runs.config import RunConfig
 from controller.errors import ConfigError, ControllerError, OutputError
+from controller.runs import cli
+from controller.runs.config import RunConfig
 from controller.runs.runner import RunSpec, run_one
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -194,13 +195,6 @@ def test_fault_settings_are_checked(faults, word):
 
 # --- the command line: exit 2 for options and config files ---------------------------------------
 
-def _load_run_batch():
-    spec = importlib.util.spec_from_file_location("run_batch_cli", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.mark.parametrize("config, extra, words", [
     ({"cz_length_m": 0}, [], ["cfg.json", "cz_length_m"]),
     ({"oz_length_m": -1}, [], ["cfg.json", "oz_length_m"]),
@@ -221,8 +215,8 @@ def test_cli_refuses_bad_options(tmp_path, capsys, good, config, extra, words):
     cfg = tmp_path / "cfg.json"
     cfg.write_text(json.dumps(config))
     out = tmp_path / "o"
-    rc = _load_run_batch().main(["--scenario", "intersection", "--demand", str(good), "--out", str(out),
-                                 "--config", str(cfg), "--no-progress", *extra])
+    rc = cli.main(["--scenario", "intersection", "--demand", str(good), "--out", str(out),
+                   "--config", str(cfg), "--no-progress", *extra])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err.startswith("error: ") and "\n" not in err, err
     for w in words:
@@ -231,7 +225,6 @@ def test_cli_refuses_bad_options(tmp_path, capsys, good, config, extra, words):
 
 
 def test_cli_missing_config_and_unwritable_out(tmp_path, capsys, good):
-    cli = _load_run_batch()
     rc = cli.main(["--scenario", "intersection", "--demand", str(good), "--out", str(tmp_path / "o"),
                    "--config", str(tmp_path / "none.json"), "--no-progress"])
     err = capsys.readouterr().err.strip()

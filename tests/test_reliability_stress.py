@@ -74,15 +74,6 @@ def _hidden_siblings(out: Path) -> list[str]:
     return sorted(p.name for p in out.parent.iterdir() if p.name.startswith(f".{out.name}."))
 
 
-def _load_stress(monkeypatch):
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("stress_under_test", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, spec.name, mod)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.mark.parametrize("foreign, named", [("thesis/notes.txt", "thesis"), ("runs/notes.txt", "runs/notes.txt"),
                                             ("demands/mine.txt", "demands/mine.txt")])
 def test_overwrite_refuses_foreign_entry_and_touches_nothing(tmp_path, foreign, named):

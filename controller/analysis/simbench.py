@@ -26,9 +26,17 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
+import numpy as np
+
+from controller.runs.config import RunConfig
+from controller.runs.runner import sumo_command
+from controller.runs.scenario import prepare_scenario
+from sumo_scenarios.demand import flow_demand
+
 log = logging.getLogger(__name__)
 
-ROOT = Path(__file__).resolve().parent.parent
+#: the repository: the bundled scenario, scripts/run_batch.py, and sys.path of the child processes
+ROOT = Path(__file__).resolve().parents[2]
 
 #: the methods measured, with their method options
 SIM_METHODS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -103,7 +111,6 @@ def solve_time_summary(solve_ms: Sequence[float],
     """Per-plan solve times [ms] as a real-time coordinator sees them: count, median, 95th
     percentile, max, and the share of plans slower than each deadline (``over_<d>ms``).
     Empty input gives a count of 0 and None elsewhere."""
-    import numpy as np
     values = np.asarray(list(solve_ms), float)
     if values.size and not np.all(np.isfinite(values) & (values >= 0)):
         raise ValueError("solve_ms: expected finite times >= 0")
@@ -132,7 +139,6 @@ def _child(spec: dict[str, Any], timeout_s: float = 3600.0) -> dict[str, Any]:
 def make_demand(work: Path, end_s: float, veh_per_hour: float = 500.0, seed: int = 1,
                 name: str = "bench") -> Path:
     """A four-approach steady flow (MPR 0.5) of ``end_s`` seconds on the bundled intersection."""
-    from sumo_scenarios.demand import flow_demand
     net = ROOT / "sumo_scenarios" / "intersection" / "intersection.net.xml"
     return flow_demand(net, work / f"{name}.rou.xml", veh_per_hour=veh_per_hour, mpr=0.5, seed=seed,
                        end_s=end_s)
@@ -141,9 +147,6 @@ def make_demand(work: Path, end_s: float, veh_per_hour: float = 500.0, seed: int
 def _reference_run(demand: Path, out: Path, end_s: float, step_s: float,
                    seed: int) -> tuple[list[str], str]:
     """(SUMO command line of run_one, the prepared zones file) for the reference runs."""
-    from controller.runs.config import RunConfig
-    from controller.runs.runner import sumo_command
-    from controller.runs.scenario import prepare_scenario
     cfg = RunConfig(scenario="intersection", demand=str(demand), method="none", end_s=end_s,
                     step_length_s=step_s, seed=seed)
     out.mkdir(parents=True, exist_ok=True)
