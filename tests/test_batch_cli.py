@@ -1,9 +1,10 @@
 """The batch command end to end: two demand files with --jobs 2, refusal without --overwrite,
-reproducibility, and a batch that goes on past bad runs."""
+reproducibility, and a batch that goes on past bad runs; the mixed-platoon command's dispatch."""
 
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import subprocess
 import sys
@@ -39,8 +40,7 @@ def _batch(*args: str) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def demands(tmp_path_factory):
-    if not SCENARIO.is_file():
-        pytest.skip("bundled scenario not built")
+    assert SCENARIO.is_file(), f"the bundled scenario is committed: {SCENARIO} is missing"
     d = tmp_path_factory.mktemp("demand")
     return _demand(d / "north.rou.xml", 20, 2.0), _demand(d / "east.rou.xml", 15, 3.0, "r_E")
 
@@ -112,3 +112,47 @@ def test_bad_options_exit_2(demands, tmp_path):
     res = _batch("--demand", str(north), "--out", str(tmp_path / "o"), "--param", "p=nan")
     assert res.returncode == 2 and "Params.p" in res.stderr
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+# --- the mixed-platoon command (controller/cli.py, registered in pyproject.toml [project.scripts]) -----
+
+CONSOLE = Path(sys.executable).with_name("mixed-platoon")
+
+
+def _console(*args: str) -> subprocess.CompletedProcess:
+    assert CONSOLE.is_file(), f"{CONSOLE} missing: reinstall the package (pip install -e '.[dev]')"
+    return subprocess.run([str(CONSOLE), *args], capture_output=True, text=True, timeout=120, cwd=ROOT)
+
+
+def test_console_help_lists_the_subcommands():
+    from controller.cli import SUBCOMMANDS
+    res = _console("--help")
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith("usage: mixed-platoon SUBCOMMAND")
+    for name in ("run", "report", "reproduce", "stress", "benchmark", "build", "demand"):
+        assert f"\n  {name} " in res.stdout, (name, res.stdout)
+    for module, _ in SUBCOMMANDS.values():
+        assert importlib.util.find_spec(module) is not None, module
+    res = subprocess.run([sys.executable, "-m", "controller.cli", "--help"], capture_output=True, text=True,
+                         timeout=120, cwd=ROOT)
+    assert res.returncode == 0 and res.stdout.startswith("usage: mixed-platoon SUBCOMMAND"), res.stderr
+
+
+def test_console_unknown_subcommand_is_one_line_exit_2():
+    res = _console("runn", "--out", "x")
+    assert res.returncode == 2 and res.stdout == ""
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "unknown subcommand 'runn'" in lines[0] and "run, report" in lines[0], lines
+
+
+def test_console_run_takes_the_batch_options(demands, tmp_path):
+    north, _ = demands
+    res = _console("run", "--scenario", "intersection", "--demand", str(north), "--out", str(tmp_path / "o"),
+                   "--bogus")
+    assert res.returncode == 2 and "unrecognized arguments: --bogus" in res.stderr, res.stderr
+    res = _console("run", "--scenario", "intersection", "--demand", str(north), "--out", str(tmp_path / "o"),
+                   "--method", "magic", "--no-progress")
+    script = _batch("--demand", str(north), "--out", str(tmp_path / "o"), "--method", "magic")
+    assert res.returncode == script.returncode == 2 and "unknown method 'magic'" in res.stderr
+    assert res.stderr == script.stderr
+    assert not (tmp_path / "o").exists()

@@ -121,8 +121,7 @@ def _simulate_and_check(cfg: str, routes: str, zones: str, end_s: float) -> dict
 
 @pytest.fixture(scope="module")
 def sim_result():
-    if not (SCENARIO / "intersection.sumocfg").is_file():
-        pytest.skip("bundled scenario not built")
+    assert (SCENARIO / "intersection.sumocfg").is_file(), "the bundled scenario is committed"
     return _in_fresh_process(_simulate_and_check, str(SCENARIO / "intersection.sumocfg"),
                              str(SCENARIO / "platoons.rou.xml"), str(SCENARIO / "intersection.zones.json"),
                              END_S)
@@ -164,8 +163,7 @@ def _run_to_folder(cfg: dict, out: str) -> str:
 
 
 def test_run_folder_outputs(tmp_path):
-    if not (SCENARIO / "intersection.sumocfg").is_file():
-        pytest.skip("bundled scenario not built")
+    assert (SCENARIO / "intersection.sumocfg").is_file(), "the bundled scenario is committed"
     folder = Path(_in_fresh_process(_run_to_folder, {"scenario": "intersection",
                                                      "demand": str(SCENARIO / "platoons.rou.xml"),
                                                      "end_s": 120.0, "seed": 2}, str(tmp_path)))
