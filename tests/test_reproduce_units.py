@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
 from controller.errors import ConfigError, OutputError
 from controller.analysis.paper import (ExperimentSizes, platoon_vehicle, reproduce, run_table_means,
-                                    _spread)
+                                       sizes_from_json)
+from controller.analysis.paper.analyse import _spread
+from controller.analysis.paper.study import _clean
 
 
 def test_platoon_vehicle_ids():
@@ -65,14 +72,6 @@ def test_existing_results_are_refused(tmp_path):
 
 
 # ------------------------------------------------------------------ bad sizes, bad experiment.json
-
-import dataclasses  # noqa: E402
-import json  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-from controller.analysis.paper import _clean, _sizes_from_json  # noqa: E402
 
 SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "reproduce_paper.py"
 
@@ -135,7 +134,7 @@ def _sizes_file(tmp_path, text):
 def test_sizes_from_json_round_trip(tmp_path):
     sizes = ExperimentSizes.quick_sizes(seeds=(3, 4))
     path = _sizes_file(tmp_path, json.dumps(_clean(dataclasses.asdict(sizes)), indent=2))
-    assert _sizes_from_json(path) == sizes
+    assert sizes_from_json(path) == sizes
 
 
 @pytest.mark.parametrize("text, key", [
@@ -146,7 +145,7 @@ def test_sizes_from_json_round_trip(tmp_path):
 def test_bad_experiment_json_names_the_file_and_key(tmp_path, text, key):
     path = _sizes_file(tmp_path, text)
     with pytest.raises(ConfigError) as info:
-        _sizes_from_json(path)
+        sizes_from_json(path)
     msg = str(info.value)
     assert msg.startswith(f"{path}: ") and "\n" not in msg
     assert "--" not in msg[len(str(path)):]         # the file's key, not a command-line option
