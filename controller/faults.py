@@ -42,6 +42,7 @@ from dataclasses import dataclass, fields, replace
 from typing import Any, Mapping
 
 from controller.errors import ConfigError
+from sumo_scenarios._io import unknown_key
 
 __all__ = ["FaultSpec", "FaultInjector", "GuardedActuator", "parse_faults"]
 
@@ -109,10 +110,10 @@ def parse_faults(values: Mapping[str, Any] | FaultSpec | None, source: str = "fa
         return values if values.any else None
     if not isinstance(values, Mapping):
         raise ConfigError(f"{source}: expected a table of fault settings, got {type(values).__name__}")
-    known = {f.name for f in fields(FaultSpec)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ConfigError(f"{source}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+    key = unknown_key(values, FaultSpec)
+    if key is not None:
+        known = ", ".join(sorted(f.name for f in fields(FaultSpec)))
+        raise ConfigError(f"{source}: unknown key {key!r} (known: {known})")
     spec = FaultSpec(**dict(values))
     return spec if spec.any else None
 

@@ -1,9 +1,14 @@
-"""Small file helpers: atomic writes, XML escaping, number formatting."""
+"""Small helpers of the lowest layer: atomic writes, number formatting, unknown keys.
+
+``controller`` imports :func:`unknown_key` from here too (never the reverse).
+"""
 from __future__ import annotations
 
+import dataclasses
 import os
 import tempfile
 from pathlib import Path
+from typing import Collection, Iterable
 
 from .errors import ScenarioError
 
@@ -18,19 +23,39 @@ def check_output(path: Path, overwrite: bool) -> None:
 
 def atomic_write_text(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file in the same directory and a rename."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
+    atomic_write_texts([(Path(path), text)])
+
+
+def atomic_write_texts(files: Iterable[tuple[Path, str]]) -> None:
+    """Write each ``(path, text)`` to a temporary file beside ``path``, then rename them all:
+    a failure while writing leaves none of the outputs half-written."""
+    staged: list[tuple[str, Path]] = []
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as handle:
-            handle.write(text)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+        for path, text in files:
+            path = Path(path)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
+            staged.append((tmp, path))
+            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as handle:
+                handle.write(text)
+            os.chmod(tmp, 0o666 & ~_umask())
+        for tmp, path in staged:
+            os.replace(tmp, path)
+    finally:
+        for tmp, _path in staged:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+
+
+def unknown_key(data: Iterable[str], known: Collection[str] | type) -> str | None:
+    """The first (in sorted order) key of ``data`` not in ``known``, or None if all are known.
+
+    ``known`` is a collection of names or a dataclass (its field names). The caller words the
+    error, naming its file or option.
+    """
+    if isinstance(known, type) and dataclasses.is_dataclass(known):
+        known = {f.name for f in dataclasses.fields(known)}
+    unknown = sorted(set(data) - set(known))
+    return unknown[0] if unknown else None
 
 
 def fmt(value: float, digits: int = 2) -> str:

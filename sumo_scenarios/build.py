@@ -28,7 +28,7 @@ import tempfile
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
-from ._io import fmt
+from ._io import fmt, unknown_key
 from .errors import ScenarioError
 from .sumocfg import sumo_binary
 
@@ -130,10 +130,9 @@ class BuildOptions:
             raise ScenarioError(f"{path}: malformed JSON ({exc})") from None
         if not isinstance(data, dict):
             raise ScenarioError(f"{path}: the options file must hold an object at the top level")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ScenarioError(f"{path}: unknown field '{unknown[0]}'")
+        key = unknown_key(data, cls)
+        if key is not None:
+            raise ScenarioError(f"{path}: unknown field '{key}'")
         for key in ("green_s", "yellow_s", "red_s"):
             if key in data:
                 try:

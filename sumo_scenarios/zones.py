@@ -17,15 +17,13 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
-import tempfile
 import xml.parsers.expat
 import xml.sax
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from ._io import _umask, fmt
+from ._io import atomic_write_texts, check_output, fmt
 from .errors import ScenarioError
 
 __all__ = [
@@ -318,27 +316,9 @@ def write_zones(zoneset: ZoneSet, add_file: str | Path, *, overwrite: bool = Tru
     add_file = Path(add_file)
     json_file = zones_json_path(add_file)
     for path in (add_file, json_file):
-        if path.exists() and not overwrite:
-            raise ScenarioError(f"{path}: output file exists (use --overwrite)")
-        if not path.parent.is_dir():
-            raise ScenarioError(f"{path}: output directory does not exist (field 'out')")
+        check_output(path, overwrite)
     json_text = json.dumps(zoneset.to_json_dict(), indent=2) + "\n"
-    xml_text = zones_to_xml(zoneset)
-    # stage both, then rename both
-    staged = []
-    try:
-        for path, text in ((add_file, xml_text), (json_file, json_text)):
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
-            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as handle:
-                handle.write(text)
-            staged.append((tmp, path))
-            os.chmod(tmp, 0o666 & ~_umask())
-        for tmp, path in staged:
-            os.replace(tmp, path)
-    finally:
-        for tmp, _path in staged:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+    atomic_write_texts([(add_file, zones_to_xml(zoneset)), (json_file, json_text)])
     return add_file, json_file
 
 
