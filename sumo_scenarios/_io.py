@@ -1,14 +1,17 @@
-"""Small helpers of the lowest layer: atomic writes, number formatting, unknown keys.
+"""Small helpers of the lowest layer: atomic writes, number formatting, unknown keys, the CLI frame.
 
 ``controller`` imports :func:`unknown_key` from here too (never the reverse).
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import logging
 import os
+import sys
 import tempfile
 from pathlib import Path
-from typing import Collection, Iterable
+from typing import Callable, Collection, Iterable, Sequence
 
 from .errors import ScenarioError
 
@@ -64,6 +67,30 @@ def fmt(value: float, digits: int = 2) -> str:
     if text.startswith("-") and float(text) == 0.0:
         text = text[1:]
     return text
+
+
+def cli_parser(prog: str, description: str) -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]:
+    """The parser of a ``sumo_scenarios`` command (``-v/--verbose``) and its required sub-commands."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.add_argument("-v", "--verbose", action="store_true")
+    return parser, parser.add_subparsers(dest="command", required=True)
+
+
+def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None,
+            command: Callable[[argparse.Namespace], Iterable[Path | str]]) -> int:
+    """The shared ``main``: parse ``argv``, set up logging (DEBUG with ``-v``, else WARNING), run
+    ``command(args)`` and print the files it returns, one a line. Exit code 0; 2 after a
+    :class:`ScenarioError` (one ``error: ...`` line on stderr), as after a usage error."""
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
+                        format="%(levelname)s: %(message)s")
+    try:
+        for path in command(args):
+            print(path)
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
 
 
 def _umask() -> int:

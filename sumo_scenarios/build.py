@@ -28,7 +28,8 @@ import tempfile
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
-from ._io import fmt, unknown_key
+from . import demand, zones
+from ._io import check_output, cli_parser, fmt, run_cli, unknown_key
 from .errors import ScenarioError
 from .sumocfg import sumo_binary
 
@@ -295,8 +296,6 @@ def build_scenario(out_dir: str | Path, opts: BuildOptions = BuildOptions(), *, 
 
     Everything is built in a temporary directory beside ``out_dir`` and moved in at the end.
     """
-    from . import demand, zones
-
     opts.validate()
     out_dir = Path(out_dir)
     names = SCENARIO_FILES(opts.name)
@@ -348,9 +347,7 @@ def _durations(text: str) -> tuple[float, float]:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m sumo_scenarios.build", description=__doc__.split("\n\n")[0])
-    parser.add_argument("-v", "--verbose", action="store_true")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser, sub = cli_parser("python -m sumo_scenarios.build", __doc__.split("\n\n")[0])
     d = BuildOptions()
     sc = sub.add_parser("scenario", help="build the four-arm signalized intersection")
     sc.add_argument("--out", required=True, help="output directory")
@@ -384,32 +381,22 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
-                        format="%(levelname)s: %(message)s")
-    try:
-        if args.command == "scenario":
-            opts = BuildOptions.from_json_file(args.options) if args.options else BuildOptions()
-            overrides = {f.name: getattr(args, f.name) for f in fields(BuildOptions)
-                         if getattr(args, f.name, None) is not None}
-            opts = BuildOptions(**{**asdict(opts), **overrides})
-            written = build_scenario(args.out, opts, overwrite=args.overwrite)
-            for path in written:
-                print(path)
-        else:
-            from . import zones
+    """``python -m sumo_scenarios.build scenario|zones ...``; returns the exit code."""
+    return run_cli(_parser(), argv, _run)
 
-            out = Path(args.out)
-            for path in (out, zones.zones_json_path(out)):
-                if path.exists() and not args.overwrite:
-                    raise ScenarioError(f"{path}: output file exists (use --overwrite)")
-            zoneset = zones.derive_zones(args.net, args.tls, args.cz_length, args.oz_length)
-            for path in zones.write_zones(zoneset, out, overwrite=args.overwrite):
-                print(path)
-    except ScenarioError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+
+def _run(args: argparse.Namespace) -> list[Path] | tuple[Path, Path]:
+    if args.command == "scenario":
+        opts = BuildOptions.from_json_file(args.options) if args.options else BuildOptions()
+        overrides = {f.name: getattr(args, f.name) for f in fields(BuildOptions)
+                     if getattr(args, f.name, None) is not None}
+        opts = BuildOptions(**{**asdict(opts), **overrides})
+        return build_scenario(args.out, opts, overwrite=args.overwrite)
+    out = Path(args.out)
+    for path in (out, zones.zones_json_path(out)):   # before the (slower) derivation
+        check_output(path, args.overwrite)
+    zoneset = zones.derive_zones(args.net, args.tls, args.cz_length, args.oz_length)
+    return zones.write_zones(zoneset, out, overwrite=args.overwrite)
 
 
 if __name__ == "__main__":  # pragma: no cover

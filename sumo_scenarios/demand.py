@@ -33,7 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from ._io import atomic_write_text, check_output, fmt
+from . import zones as zones_mod
+from ._io import atomic_write_text, check_output, cli_parser, fmt, run_cli
 from .errors import ScenarioError
 
 __all__ = [
@@ -152,8 +153,6 @@ def find_approaches(net_file, tls_id=None, approaches: Sequence[str] | None = No
 
     ``approaches`` selects edges by id or label (``N`` for ``N2C``); default all. Returns ``(tls_id, list)``.
     """
-    from . import zones as zones_mod
-
     net = zones_mod.read_net(net_file)
     tls_id = _tls_of(net, net_file, tls_id)
     if zones is None:
@@ -216,8 +215,6 @@ def find_approaches(net_file, tls_id=None, approaches: Sequence[str] | None = No
 
 def signal_cycle_s(net_file, tls_id: str) -> float:
     """Cycle time of the traffic light's program (the last one in the net, which SUMO runs by default)."""
-    from . import zones as zones_mod
-
     net = zones_mod.read_net(net_file)
     programs = list(net.getTLS(tls_id).getPrograms().values())
     if not programs:
@@ -536,9 +533,7 @@ def mark_vehicle_kinds(in_routes, out_routes, mpr: float, seed: int, *, overwrit
 # ---------------------------------------------------------------------------------------------------- CLI
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m sumo_scenarios.demand", description=__doc__.split("\n\n")[0])
-    parser.add_argument("-v", "--verbose", action="store_true")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser, sub = cli_parser("python -m sumo_scenarios.demand", __doc__.split("\n\n")[0])
 
     def common(p):
         p.add_argument("--net", required=True)
@@ -575,28 +570,21 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
-                        format="%(levelname)s: %(message)s")
-    try:
-        if args.command == "mark":
-            out = mark_vehicle_kinds(args.routes, args.out, args.mpr, args.seed, overwrite=args.overwrite)
-        else:
-            approaches = [a for a in args.approaches.split(",") if a] if args.approaches else None
-            common = dict(mpr=args.mpr, seed=args.seed, tls_id=args.tls, approaches=approaches, begin_s=args.begin,
-                          cz_length_m=args.cz_length, oz_length_m=args.oz_length, overwrite=args.overwrite)
-            if args.command == "platoons":
-                out = platoon_demand(args.net, args.out, size=args.size, cycles=args.cycles, cycle_s=args.cycle,
-                                     lead_offset_m=args.lead_offset,
-                                     **common)
-            else:
-                out = flow_demand(args.net, args.out, veh_per_hour=args.veh_per_hour, end_s=args.end,
-                                  arrivals=args.arrivals, **common)
-        print(out)
-    except ScenarioError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    """``python -m sumo_scenarios.demand platoons|flows|mark ...``; returns the exit code."""
+    return run_cli(_parser(), argv, _run)
+
+
+def _run(args: argparse.Namespace) -> list[Path]:
+    if args.command == "mark":
+        return [mark_vehicle_kinds(args.routes, args.out, args.mpr, args.seed, overwrite=args.overwrite)]
+    approaches = [a for a in args.approaches.split(",") if a] if args.approaches else None
+    common = dict(mpr=args.mpr, seed=args.seed, tls_id=args.tls, approaches=approaches, begin_s=args.begin,
+                  cz_length_m=args.cz_length, oz_length_m=args.oz_length, overwrite=args.overwrite)
+    if args.command == "platoons":
+        return [platoon_demand(args.net, args.out, size=args.size, cycles=args.cycles, cycle_s=args.cycle,
+                               lead_offset_m=args.lead_offset, **common)]
+    return [flow_demand(args.net, args.out, veh_per_hour=args.veh_per_hour, end_s=args.end,
+                        arrivals=args.arrivals, **common)]
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -134,7 +134,9 @@ def _check_well_formed(path: Path, root_tag: str) -> None:
 
 def read_net(net_file: str | Path):
     """Read a ``.net.xml`` with sumolib (with traffic-light programs); raise :class:`ScenarioError`."""
-    import sumolib  # lazy: keep package import light
+    # late: importing sumolib takes 0.25-0.4 s (python -X importtime), several times all of
+    # sumo_scenarios; only reading a net needs it
+    import sumolib
 
     path = Path(net_file)
     if not path.is_file():
