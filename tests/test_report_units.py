@@ -10,12 +10,14 @@ import pytest
 
 import sumo_scenarios
 from controller.analysis import report as rp
+from controller.analysis import report_values as rv
+from controller.runs import run_folder as rf
 
 NET = Path(sumo_scenarios.__file__).resolve().parent / "intersection" / "intersection.net.xml"
 
 
 def test_static_program_of_bundled_net():
-    prog = rp._read_program(NET, "C")
+    prog = rv.static_program(NET, "C")
     assert prog is not None and prog.cycle_s == 70 and prog.offset_s == 0
     assert prog.links["N2C_0"] == (0, 1, 2) and prog.links["W2C_0"] == (9, 10, 11)
     assert prog.green_starts("N2C_0", 250) == [0, 70, 140, 210]
@@ -24,7 +26,7 @@ def test_static_program_of_bundled_net():
     assert prog.intervals("N2C_0", 0, 70) == [(0, 30, "G"), (30, 33, "y"), (33, 70, "r")]
     assert prog.intervals("E2C_0", 50, 120) == [(50, 65, "G"), (65, 68, "y"), (68, 105, "r"), (105, 120, "G")]
     assert prog.cycle_window(2) == (140, 210) and prog.cycle_of(139.9) == 1 and prog.cycle_of(140) == 2
-    assert rp._read_program(NET, "nope") is None
+    assert rv.static_program(NET, "nope") is None
 
 
 def test_program_offset():
@@ -90,18 +92,18 @@ def test_discovery_and_folder_name_fallback(tmp_path):
     assert vals["cz_travel_time_s"] == 10 and vals["idle_time_s"] == 2 and vals["fuel_sumo_mg"] == 900
     assert vals["cz_passed_n"] == 1 and vals["vehicles_n"] == 2 and vals["passed_per_green_max_veh"] is None
     assert vals["collisions_n"] is None
-    with pytest.raises(rp.ReportError, match="metrics.json: missing"):
+    with pytest.raises(rf.RunFolderError, match="metrics.json: missing"):
         rp.load_run(_run_folder(tmp_path / "x__none__seed1", None, rows))
-    with pytest.raises(rp.ReportError, match="field 'seed'"):
+    with pytest.raises(rf.RunFolderError, match="field 'seed'"):
         rp.load_run(_run_folder(tmp_path / "odd", {"method": "none", "seed": "one"}, rows))
-    with pytest.raises(rp.ReportError, match=r"vehicles.csv: line 2: column 'idle_time_s' is not a number"):
+    with pytest.raises(rf.RunFolderError, match=r"vehicles.csv: line 2: column 'idle_time_s' is not a number"):
         rp.load_run(_run_folder(tmp_path / "y__none__seed1", {}, HEADER + "v1,CAV,L_0,1,10,20,10,x,15,30,9\n"))
 
 
 def test_stats_and_number_format():
-    st = rp._stats([1.0, None, 3.0, float("nan")])
+    st = rv.stats([1.0, None, 3.0, float("nan")])
     assert st == {"mean": 2.0, "std": math.sqrt(2.0), "min": 1.0, "max": 3.0, "seeds": 2}
-    assert rp._stats([5])["std"] is None and rp._stats([])["seeds"] == 0
+    assert rv.stats([5])["std"] is None and rv.stats([])["seeds"] == 0
     assert [rp._num(x) for x in (None, float("nan"), 3, 2.5, 1 / 3, 0.0, -1e-9, 131887.3972031)] == \
         ["", "", "3", "2.5", "0.333333", "0", "0", "131887.397203"]
 
@@ -139,7 +141,7 @@ def test_truncated_and_overlong_vehicles_rows(tmp_path):
     good = veh.read_text()
     assert len(rp.load_run(run).vehicles) == 4
     veh.write_text(good[:-12])  # cut inside the last row (line 5)
-    with pytest.raises(rp.ReportError, match=r"vehicles\.csv: line 5: \d+ cells, the header has 11 columns"):
+    with pytest.raises(rf.RunFolderError, match=r"vehicles\.csv: line 5: \d+ cells, the header has 11 columns"):
         rp.load_run(run)
     with pytest.raises(rp.ReportError, match=r"vehicles\.csv: line 5"):
         rp.write_report([tmp_path / "b"], tmp_path / "rep")
@@ -147,10 +149,10 @@ def test_truncated_and_overlong_vehicles_rows(tmp_path):
     lines = good.splitlines()
     lines[2] += ",7"
     veh.write_text("\n".join(lines) + "\n")
-    with pytest.raises(rp.ReportError, match=r"vehicles\.csv: line 3: 12 cells, the header has 11 columns"):
+    with pytest.raises(rf.RunFolderError, match=r"vehicles\.csv: line 3: 12 cells, the header has 11 columns"):
         rp.load_run(run)
     veh.write_text("".join(good.splitlines(keepends=True)[:-1]))  # cut at a row boundary: one row lost
-    with pytest.raises(rp.ReportError) as exc:
+    with pytest.raises(rf.RunFolderError) as exc:
         rp.load_run(run)
     msg = str(exc.value)
     assert f"{veh}: 3 vehicle rows" in msg and f"{run / 'metrics.json'} field 'vehicles' says 4" in msg
@@ -158,7 +160,7 @@ def test_truncated_and_overlong_vehicles_rows(tmp_path):
     m = json.loads((run / "metrics.json").read_text())
     m["vehicles"] = "48"
     (run / "metrics.json").write_text(json.dumps(m))
-    with pytest.raises(rp.ReportError, match=r"metrics\.json: malformed metrics\.json \(field 'vehicles' must be"):
+    with pytest.raises(rf.RunFolderError, match=r"metrics\.json: malformed metrics\.json \(field 'vehicles' must be"):
         rp.load_run(run)
 
 
@@ -167,7 +169,7 @@ def test_wrong_type_metrics_fields(tmp_path):
     missing or null stays "not available"."""
     run = synthetic_run(tmp_path / "b", safety={"collisions": "many", "teleports": 0, "emergency_braking": 0})
     mpath = run / "metrics.json"
-    with pytest.raises(rp.ReportError, match=rf"{mpath}: malformed metrics.json \(field 'safety.collisions' "
+    with pytest.raises(rf.RunFolderError, match=rf"{mpath}: malformed metrics.json \(field 'safety.collisions' "
                                              r"must be a count \(an integer >= 0\), got str 'many'\)"):
         rp.load_run(run)
     with pytest.raises(rp.ReportError, match="field 'safety.collisions'"):
@@ -177,19 +179,19 @@ def test_wrong_type_metrics_fields(tmp_path):
     m["safety"]["collisions"] = 2
     m["sim_end_s"] = "abc"
     mpath.write_text(json.dumps(m))
-    with pytest.raises(rp.ReportError, match=r"metrics.json: malformed metrics.json \(field 'sim_end_s' must be "
+    with pytest.raises(rf.RunFolderError, match=r"metrics.json: malformed metrics.json \(field 'sim_end_s' must be "
                                              r"a number, got str 'abc'\)"):
         rp.load_run(run)
     m["sim_end_s"] = 30.0
     m["safety"]["teleports"] = 1.5
     mpath.write_text(json.dumps(m))
-    with pytest.raises(rp.ReportError, match="field 'safety.teleports' must be a count"):
+    with pytest.raises(rf.RunFolderError, match="field 'safety.teleports' must be a count"):
         rp.load_run(run)
     # the safe() path on a Run built directly (not through load_run), and sim_end_s likewise
     loaded = rp.Run(run, "r", "dem", "none", 1, {"safety": {"emergency_braking": [1]}}, [])
     with pytest.raises(rp.ReportError, match="field 'safety.emergency_braking'"):
         rp.run_values(loaded, [])
-    with pytest.raises(rp.ReportError, match="field 'sim_end_s'"):
+    with pytest.raises(rf.RunFolderError, match="field 'sim_end_s'"):
         rp.Run(run, "r", "dem", "none", 1, {"sim_end_s": True}, []).sim_end_s
     # missing / null: "–" as documented
     m["safety"] = {"collisions": None, "teleports": 0}
