@@ -1,42 +1,9 @@
 """The Coordinator: from a platoon snapshot and the signal timing to a plan for the CAVs.
 
 ``Coordinator(params, method, options).plan(snapshot, signal, t_now_s, warm_start=None, *,
-ahead=None)``
-
-1. v*, d* from eq. 13-14 (:func:`models.terminal_velocity`; the same v* for both methods, so
-   their plans are comparable);
-2. t_f from eq. 22 (:func:`timing.terminal_time`) with the lead's distance to the stop line;
-3. the OCP of eq. 8-20 for the platoon structure (built once per structure and cached), solved by
-   IPOPT from a roll-out guess or from a warm start (a previous :class:`Plan`'s ``warm_start``);
-4. a :class:`Plan` with the CAV trajectories on the node grid, the guided vehicles' predicted
-   trajectories and per-solve :class:`Diagnostics`.
-
-``ahead`` (an :class:`AheadTrajectory`, optional): the predicted trajectory of the vehicle
-directly ahead of the lead (last vehicle of the platoon ahead, or a free vehicle). It is
-interpolated onto the node grid (constant-speed extrapolation beyond its own grid) and enters
-the OCP as parameters of the soft family ``lead_ahead_gap`` (gap >= d_safe and SUMO's Krauss safe
-gap with tau = ``Params.cav_time_gap_s``). Without it the family is inactive (still reported, 0).
-The trailing CAV keeps the Krauss gap to its predecessor (``trailing_safe_gap``).
-
-Methods (see :mod:`dynamics`): "1+n+1" controls the lead and the trailing CAV (if the snapshot
-has one) and predicts the guided vehicles with BLOV (the given p); "1+n" controls the lead only,
-predicts with p = 1 (no backward-looking effect) and ignores the trailing CAV (not controlled,
-not in the plan, not in the cost).
-
-``plan`` never raises for a numerical or timing problem: it returns a *fallback* plan
-(``Plan.fallback`` True, reason in ``diagnostics.fallback_reason``) in which
-
-* the lead CAV brakes with the constant deceleration that stops it 1 m before the stop line
-  (no braking if it is already past the line, never harder than a_min): a safe "prepare to stop";
-  with a vehicle ahead it brakes harder if a PD law on the Krauss safe gap asks for it;
-* the trailing CAV (1+n+1) follows its predecessor with a PD law on the headway (reference
-  :func:`ocp.trailing_reference_headway`: inside band (16), beyond the Krauss safe headway),
-  bounded by the hard acceleration and speed limits;
-* the guided vehicles are predicted by the model.
-
-The SUMO side should keep SUMO's own safety checks active (speedMode 31) in every case.
-Input validation errors (a malformed snapshot or signal window) are raised when those objects
-are constructed, before ``plan`` is called.
+ahead=None) -> Plan``: v* and t_f, the OCP solved by IPOPT (cold or warm), or a *fallback* plan
+for a numerical or timing problem (``plan`` never raises for those). The steps, the two methods
+and the fallback laws: cloud_coordinator/README.md ("Coordinator.plan").
 """
 
 from __future__ import annotations
@@ -52,7 +19,8 @@ import numpy as np
 from .ahead import AheadTrajectory
 from .dynamics import PlatoonModel
 from .models import terminal_velocity
-from .ocp import OcpOptions, OcpTrajectory, PlatoonOCP, follow_accel, trailing_reference_headway
+from .feedback import follow_accel, trailing_reference_headway
+from .ocp import OcpOptions, OcpTrajectory, PlatoonOCP
 from .params import Params
 from .platoon import PlatoonSnapshot
 from .solvers import IpoptBackend, SolveResult, SolverOptions, make_backend
@@ -297,7 +265,7 @@ class Coordinator:
 
     def plan(self, snapshot: PlatoonSnapshot, signal: SignalWindow, t_now_s: float,
              warm_start: WarmStart | None = None, *, ahead: AheadTrajectory | None = None) -> Plan:
-        """Plan the platoon's CAVs from ``t_now_s`` to t_f (see module docstring).
+        """Plan the platoon's CAVs from ``t_now_s`` to t_f (steps: cloud_coordinator/README.md, "Coordinator.plan").
 
         ``ahead``: predicted trajectory of the vehicle directly ahead of the lead, or None.
         Raises :class:`CoordinatorError` only for an ``ahead`` of the wrong type."""
@@ -305,7 +273,6 @@ class Coordinator:
         if ahead is not None and not isinstance(ahead, AheadTrajectory):
             raise CoordinatorError(f"ahead: expected an AheadTrajectory or None, got "
                                    f"{type(ahead).__name__}")
-        ahead_id = None if ahead is None else ahead.vehicle_id
         model = self.model_for(snapshot)
         members = self._members(snapshot, model)
         x_init = np.concatenate([[v.position_m for v in members], [v.speed_mps for v in members]])

@@ -1,50 +1,8 @@
 """The platoon optimal control problem (eq. 8-20) as a parametric NLP: the *OCP* object.
 
-Transcription: direct collocation (Radau IIA, ``collocation_degree`` points per interval,
-L-stable, order 2d-1: suited to the stiff BLOV dynamics) on a fixed number ``N`` of control
-intervals; the interval length ``dt = (t_f - t_0) / N`` is an NLP *parameter*, so one NLP (and
-one solver) per platoon structure serves every horizon and every initial state. The CAV
-accelerations are constant on each interval. (Multiple shooting with RK4 sub-steps was tried
-first: its exact Hessian is about 10x more expensive to evaluate for the same accuracy.)
-An RK4 roll-out of the same model (:meth:`PlatoonModel.integrator`) gives the initial guess.
-
-Decision variables are laid out stage-wise (``X_0, U_0, Z_0, X_1, S_1, U_1, Z_1, ..., X_N, S_N``,
-Z = inner collocation states; by default only the guided vehicles', since the CAVs' inner states
-are closed-form, ``OcpOptions.exact_cav_states``) and the
-constraints likewise (collocation equations of interval k, then the path constraints of node
-k+1). fatrop cannot use this layout (the Radau end point X_{k+1} appears inside the
-collocation equations instead of in a gap-closing constraint); :mod:`.shooting` has stage-wise
-layouts of the same problem for it (multiple shooting, and collocation with Z_kd as a stage
-control and an explicit ``X_{k+1} - Z_kd = 0``). Measured, neither beats this one with IPOPT
-(``scripts/benchmark.py``).
-
-Cost (eq. 8-12), in mL and squared errors as in the paper, divided by ``cost_scale`` inside the
-NLP for conditioning only:
-
-* terminal (eq. 9): ``w1 x_0(t_f)^2 + w2 sum_i (v_i(t_f) - v*)^2 + w3 (x_0 - x_{n+1})^2``
-  (x_star = 0 is the stop line; the gap term only when a trailing CAV exists);
-* running: integral of Akcelik's fuel rate of all modelled vehicles, with the two one-sided
-  terms smoothed (error per vehicle at most ``beta_1 eps/2 + beta_2 (m/1000) (eps/2)^2 v``);
-* exact L1 penalties ``rho * sum(slack)`` for the softened constraint families, plus a small
-  ``rho_quadratic * sum(slack^2)``;
-* a small regularisation of the CAV accelerations and their changes (``accel_reg``,
-  ``jerk_reg``; not in the paper, reported separately).
-
-Constraints, enforced at the nodes k = 1..N:
-
-* hard: CAV accelerations (18) and speeds (17) of the controlled CAVs (simple bounds; with the
-  zero-order-hold control the node bounds imply the bounds over the whole interval), the lead's
-  terminal window (19): ``-x0_max <= x_0(t_f) <= 0``;
-* soft (slack >= 0, exact penalty): ``guided_gap`` (15) for guided vehicles, ``trailing_gap_min``
-  (lower side of 16, i.e. 15 for the trailing CAV), ``trailing_gap_max`` (upper side of 16),
-  ``guided_accel`` (18) and ``guided_speed`` (17) of the guided vehicles;
-* soft, not in the paper (SUMO consistency; :func:`models.krauss_required_gap`):
-  ``trailing_safe_gap``: the trailing CAV keeps SUMO's Krauss safe gap to its predecessor,
-  ``gap - d_safe >= tau v_t + (v_t^2 - v_p^2) / (2 |a_min|)``; ``lead_ahead_gap``: the lead keeps
-  both ``gap >= d_safe`` and the Krauss gap to the vehicle directly ahead of it, whose predicted
-  rear-bumper positions and speeds at the N+1 nodes are NLP parameters (far ahead when there is
-  none, which makes the rows inactive). At v* the Krauss headway (about 19.2 m) leaves a narrow
-  band below h_c = 20 m for (16); both stay soft and are reported separately.
+Radau collocation on N fixed intervals, dt = (t_f - t_0) / N an NLP parameter (one solver per
+platoon structure); the cost, the hard and soft constraint families and the layout of the
+decision vector are described in cloud_coordinator/README.md ("The OCP").
 """
 
 from __future__ import annotations
@@ -57,6 +15,7 @@ import casadi as ca
 import numpy as np
 
 from .dynamics import PlatoonModel
+from .feedback import clip, follow_accel, trailing_reference_headway
 from .models import krauss_required_gap
 from .params import Params
 
@@ -66,7 +25,7 @@ line, at v_max): the ``lead_ahead_gap`` rows are then inactive."""
 
 SOFT_FAMILIES = ("guided_gap", "trailing_gap_min", "trailing_gap_max", "guided_accel",
                  "guided_speed", "trailing_safe_gap", "lead_ahead_gap")
-"""Names of the softened constraint families (see module docstring)."""
+"""Names of the softened constraint families (cloud_coordinator/README.md, "The OCP")."""
 
 
 TRANSCRIPTIONS = ("collocation", "multiple_shooting")
@@ -653,7 +612,7 @@ class PlatoonOCP:
                 # re-aim at the target from the current state (the follow law may have slowed
                 # the lead down), then keep the safe gap to the vehicle ahead
                 t_rem = horizon_s - k * dt
-                u0 = _clip(2.0 * (target - xs[0] - vs[0] * t_rem) / t_rem ** 2,
+                u0 = clip(2.0 * (target - xs[0] - vs[0] * t_rem) / t_rem ** 2,
                            prm.a_min_mps2, prm.a_max_mps2)
                 u0 = min(u0, follow_accel(rear[k] - xs[0], vs[0], speed[k], prm))
             if vs[0] + u0 * dt > prm.v_max_mps:
@@ -666,10 +625,10 @@ class PlatoonOCP:
                 gap_ref = trailing_reference_headway(vs[m - 1], vs[m - 2], prm)
                 ut = 0.5 * (gap - gap_ref) + 1.0 * (vs[m - 2] - vs[m - 1])
                 vt = vs[m - 1]
-                ut = _clip(ut, max(prm.a_min_mps2, (prm.v_min_mps - vt) / dt),
+                ut = clip(ut, max(prm.a_min_mps2, (prm.v_min_mps - vt) / dt),
                            min(prm.a_max_mps2, (prm.v_max_mps - vt) / dt))
                 u.append(ut)
-            u = np.array([_clip(uc, prm.a_min_mps2, prm.a_max_mps2) for uc in u])
+            u = np.array([clip(uc, prm.a_min_mps2, prm.a_max_mps2) for uc in u])
             controls.append(u)
             points = self._guess_points(x, u, dt)   # (n_states, len(tau) - 1)
             inner.append(list(points[:, :-1].T))
@@ -772,30 +731,6 @@ class PlatoonOCP:
         if key not in cache:
             cache[key] = function.map(count)
         return cache[key]
-
-
-def _clip(value: float, lower: float, upper: float) -> float:
-    """``float(np.clip(value, lower, upper))`` for scalars, without numpy's call overhead."""
-    return float(min(max(value, lower), upper))
-
-
-def trailing_reference_headway(v_follower_mps: float, v_leader_mps: float,
-                               params: Params) -> float:
-    """Headway reference [m] of the trailing CAV's PD laws (initial guess, fallback): midway
-    between the Krauss safe headway and h_c (the band of eq. 16 narrowed by SUMO's safe gap);
-    the safe headway plus 0.5 m when that exceeds h_c."""
-    safe = params.vehicle_length_m + krauss_required_gap(v_follower_mps, v_leader_mps, params)
-    lo = max(safe, params.vehicle_length_m + params.d_safe_m)
-    if lo + 0.5 >= params.h_c_m:
-        return float(lo + 0.5)
-    return float(0.5 * (lo + params.h_c_m))
-
-
-def follow_accel(gap_m: float, v_mps: float, v_ahead_mps: float, params: Params) -> float:
-    """Acceleration [m/s^2] of a PD law keeping a CAV 1 m beyond the Krauss safe bumper gap
-    ``gap_m`` to the vehicle ahead (used by the initial guess and the fallback plans)."""
-    ref = max(krauss_required_gap(v_mps, v_ahead_mps, params), params.d_safe_m) + 1.0
-    return float(0.5 * (gap_m - ref) + 1.0 * (v_ahead_mps - v_mps))
 
 
 def _collocation_matrices(tau: list[float]) -> tuple[np.ndarray, np.ndarray]:

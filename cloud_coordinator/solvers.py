@@ -21,6 +21,7 @@ import casadi as ca
 import numpy as np
 
 from .ocp import PlatoonOCP
+from .shooting import ShootingOCP, StagewiseCollocationOCP
 
 log = logging.getLogger(__name__)
 
@@ -271,8 +272,6 @@ def make_backend(model, ocp_options, solver_options: SolverOptions):
     """OCP and back-end for a model: the transcription from ``ocp_options.transcription``; fatrop
     needs a stage-wise layout, so collocation is then laid out by
     :class:`~cloud_coordinator.shooting.StagewiseCollocationOCP`."""
-    from .shooting import ShootingOCP, StagewiseCollocationOCP
-
     if ocp_options.transcription == "multiple_shooting":
         ocp = ShootingOCP(model, ocp_options)
     elif solver_options.backend == "fatrop":
