@@ -10,6 +10,8 @@ Public names are re-exported here; see the submodules for details:
 * :mod:`.dynamics` / :mod:`.ocp` / :mod:`.solvers` - model, OCP (eq. 8-20) and solver objects;
 * :mod:`.ahead` - ``AheadTrajectory``: the vehicle directly ahead of a lead CAV;
 * :mod:`.coordinator` - ``Coordinator``, ``Plan``, ``Diagnostics``.
+
+The module table, the OCP and the plan's steps: cloud_coordinator/README.md.
 """
 
 from .params import ParameterError, Params
