@@ -142,13 +142,14 @@ def signal_program(run: Run) -> tuple[SignalProgram | None, str]:
     scenario, tls = run.metrics.get("scenario"), run.metrics.get("tls_id")
     if not scenario or not tls:
         return None, "metrics.json has no 'scenario'/'tls_id'"
-    cfg = Path(str(scenario))
-    if not cfg.is_file():  # moved run folders: try the scenario name of the run's config (a bundled name)
+    cfg = run.resolve(str(scenario))   # relative paths are relative to the run folder
+    if not cfg.is_file():  # a moved run folder with an absolute path: the config's scenario (a bundled name)
         name = (run.metrics.get("config") or {}).get("scenario") if isinstance(run.metrics.get("config"),
                                                                                dict) else None
         if name:
+            candidate = run.resolve(str(name))
             try:
-                cfg = Path(scenario_path(str(name)))
+                cfg = candidate if candidate.is_file() else Path(scenario_path(str(name)))
             except ScenarioError:
                 pass
     net = _net_of(cfg)

@@ -23,6 +23,7 @@ import numpy as np
 
 from controller.errors import ControllerError, SimulationError
 from controller.recorder import Recorder
+from controller.runs.paths import resolve_recorded
 
 __all__ = ["VEHICLE_COLUMNS", "TEXT_VEHICLE_COLUMNS", "NUMERIC_VEHICLE_COLUMNS", "REQUIRED_VEHICLE_COLUMNS",
            "parse_statistics", "parse_tripinfo", "vehicle_rows", "write_vehicles_csv", "aggregate",
@@ -363,6 +364,11 @@ class Run:
     metrics: dict[str, Any]
     vehicles: list[dict[str, Any]]
     zones: dict[str, Any] | None = None
+
+    def resolve(self, recorded: str | Path) -> Path:
+        """The file a path recorded in ``metrics.json``/``config.json`` names (a relative one is relative
+        to the run folder, see :mod:`controller.runs.paths`)."""
+        return resolve_recorded(self.folder, recorded)
 
     @property
     def fcd(self) -> Path | None:

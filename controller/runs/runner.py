@@ -23,7 +23,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, Sequence
 
 from controller.actuator import CommandOutcome
 from controller.plugin import ControllerListener
@@ -32,6 +32,7 @@ from controller.runs.run_folder import (aggregate, package_versions, parse_stati
                                         vehicle_rows, write_vehicles_csv)
 from controller.errors import ControllerError, OutputError, RunInterrupted, SimulationError
 from controller.methods import create_method
+from controller.runs.paths import record_metrics
 from controller.runs.scenario import PreparedScenario, prepare_scenario
 from controller.runs.staging import partial_sibling, swap_into_place
 from controller.snapshot import ZoneLayout
@@ -54,6 +55,10 @@ class RunSpec:
     """Send SUMO's console output to ``sumo.console.log`` in the run folder (batch workers)."""
     trace: bool = False
     """Keep every speed command (tests/analysis); written to ``commands.csv``."""
+    tree_root: str | None = None
+    """A folder holding both this run's folder and inputs of it, moved or renamed as a whole (the paper
+    study's and the stress sweep's output folder): input paths below it are recorded relative to the run
+    folder (:func:`controller.runs.paths.record_paths`)."""
 
 
 @dataclass(frozen=True)
@@ -254,8 +259,6 @@ def run_one(spec: RunSpec) -> Path:
         write_vehicles_csv(rows, work_dir / "vehicles.csv")
         if spec.trace:
             _write_trace(listener.actuator.trace, work_dir / "commands.csv")
-        final_str, work_str = str(final), str(work_dir)
-        sumo_cmd = [c.replace(work_str, final_str) for c in cmd]
         metrics = {
             "run": name,
             "scenario": str(prep.sumocfg),
@@ -272,20 +275,30 @@ def run_one(spec: RunSpec) -> Path:
             "config": config.to_dict(),
             "versions": package_versions(),
             "command": list(spec.command),
-            "sumo_command": sumo_cmd,
+            "sumo_command": cmd,
             "timing": {"started_utc": started.isoformat(timespec="seconds"),
                        "wall_time_s": round(wall, 3),
                        "steps_per_s": round(result["summary"]["steps"] / wall, 1) if wall > 0 else None},
         }
-        _write_json(work_dir / "metrics.json", _clean_nan(metrics))
-        _write_json(work_dir / "config.json", _clean_nan(config.to_dict()))
-        (work_dir / "command.txt").write_text(
-            " ".join(spec.command) + "\n" + " ".join(sumo_cmd) + "\n", encoding="utf-8")
+        # SUMO ran with absolute paths; the records name the run folder's files relative to it
+        metrics = record_metrics(_clean_nan(metrics), final, staging=work_dir, tree_root=_tree_root(spec))
+        _write_json(work_dir / "metrics.json", metrics)
+        _write_json(work_dir / "config.json", metrics["config"])
+        write_command_txt(work_dir / "command.txt", spec.command, metrics["sumo_command"])
         _finalize(work_dir, final, spec.overwrite)
         return final
     except BaseException:
         shutil.rmtree(work_dir, ignore_errors=True)
         raise
+
+
+def _tree_root(spec: RunSpec) -> Path | None:
+    return Path(spec.tree_root).expanduser().resolve() if spec.tree_root else None
+
+
+def write_command_txt(path: Path, command: Sequence[str], sumo_cmd: Sequence[str]) -> None:
+    """``command.txt``: the user's command line, then the recorded SUMO command line."""
+    path.write_text(" ".join(command) + "\n" + " ".join(sumo_cmd) + "\n", encoding="utf-8")
 
 
 def _write_trace(trace: list, path: Path) -> None:
