@@ -29,7 +29,8 @@ Outputs: ``stress.csv``, ``stress.md``, ``runs/``, ``scenarios/`` and ``demands/
 hidden sibling ``.OUT.partial-PID-XXXXXXXX`` and renamed to ``--out`` only when the table is written, so
 a failed or interrupted sweep leaves ``--out`` as it was (the partial folder is removed). An occupied
 ``--out`` is refused; ``--overwrite`` replaces a previous sweep's outputs (only then, at the end), and
-refuses a folder that holds anything else (nothing is touched).
+refuses a folder that holds anything else (nothing is touched). The run folders record the scenarios and
+demands relative to themselves (``RunSpec.tree_root``), so the rename needs no rewriting.
 
 Exit status: 0 every run completed and met the target, 1 some run failed or missed it, 2 bad options
 (or the output folder cannot be written), 130 interrupted (Ctrl-C; SIGTERM: 143).
@@ -202,32 +203,6 @@ def _make_partial(out: Path) -> Path:
         return partial_sibling(out)
     except OSError as exc:
         raise OutputError(f"{out}: cannot create the output folder ({exc.strerror or exc})") from None
-
-
-def _retarget(tmp: Path, out: Path) -> None:
-    """Point the run records (metrics.json, config.json, command.txt) at ``out`` instead of ``tmp``.
-
-    SUMO's own logs and XML headers keep the paths they were written with (as the runner's do)."""
-    old, new = str(tmp), str(out)
-
-    def swap(v):
-        if isinstance(v, str):
-            return v.replace(old, new)
-        if isinstance(v, list):
-            return [swap(x) for x in v]
-        if isinstance(v, dict):
-            return {k: swap(x) for k, x in v.items()}
-        return v
-    runs = tmp / "runs"
-    for run in sorted(runs.iterdir()) if runs.is_dir() else ():
-        for name in ("metrics.json", "config.json"):
-            f = run / name
-            if f.is_file():
-                data = json.loads(f.read_text(encoding="utf-8"))
-                f.write_text(json.dumps(swap(data), indent=2, allow_nan=False) + "\n", encoding="utf-8")
-        f = run / "command.txt"
-        if f.is_file():
-            f.write_text(f.read_text(encoding="utf-8").replace(old, new), encoding="utf-8")
 
 
 def _build(out: Path, cases: list[Case], oz: float, flow_s: float) -> tuple[dict[Case, Path], dict[Case, Path]]:
@@ -408,7 +383,9 @@ def _sweep(args: argparse.Namespace, argv: list[str], state: _OutState) -> int:
                 config = RunConfig(scenario=str(scenarios[case]), demand=str(demands[case]), method=method,
                                    seed=case.seed, end_s=end_s, step_length_s=case.step,
                                    params=Params(p=case.p))   # the zones are the built scenario's detectors
-                jobs.append((case, method, RunSpec(config, str(work / "runs"), True, tuple(command), True)))
+                # scenarios and demands are in the same tree: recorded relative to the run folder
+                jobs.append((case, method, RunSpec(config, str(work / "runs"), True, tuple(command), True,
+                                                   tree_root=str(work))))
         deadline = t0 + 60.0 * budget_min
         results: dict[int, tuple[Case, str, RunResult]] = {}
         slowest: dict[str, float] = {}
@@ -487,7 +464,6 @@ def _sweep(args: argparse.Namespace, argv: list[str], state: _OutState) -> int:
         (work / "stress.md").write_text(md, encoding="utf-8")
         ok = totals["failed"] == 0 and totals["safety_misses"] == 0
         code = 0 if ok else 1
-        _retarget(state.tmp, out)
         _prepare_out(out, args.overwrite)          # again: it may have changed meanwhile
         swap_into_place(state.tmp, out)
         state.published, state.tmp = True, None

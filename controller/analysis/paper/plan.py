@@ -221,7 +221,8 @@ def plan_jobs(root: Path, sizes: ExperimentSizes, command: Sequence[str] = (), b
         config = RunConfig(scenario=scenario, demand=demand, method=method, seed=seed,
                            method_options=_method_options(method, size, budget), fcd=fcd, params=params,
                            sumo_args=("--fcd-output.acceleration", "true") if fcd else ())
-        spec = RunSpec(config, str(runs / group), False, tuple(command), True)
+        # the inputs built under root are recorded relative to the run folder: root is renamed as a whole
+        spec = RunSpec(config, str(runs / group), False, tuple(command), True, tree_root=str(root))
         jobs.append(Job(group, {**key, "method": method, "seed": seed, "size": size}, spec,
                         _cost(method, size, cycles)))
 

@@ -35,17 +35,6 @@ def _holds_results(out: Path) -> bool:
     return out.exists() and (not out.is_dir() or any(out.iterdir()))
 
 
-# The one place that rewrites recorded paths after the runs (kept until the run folders record paths
-# relative to the output folder).
-def _fix_paths(root: Path, old: str, new: str) -> None:
-    """Point run folders' recorded paths at the final output folder (they ran in the temp sibling)."""
-    for name in ("metrics.json", "config.json", "command.txt"):
-        for f in root.glob(f"runs/*/*/{name}"):
-            text = f.read_text(encoding="utf-8")
-            if old in text:
-                f.write_text(text.replace(old, new), encoding="utf-8")
-
-
 def _write_outputs(work: Path, final: Path, sizes: ExperimentSizes, job_list: Sequence[Job],
                    results: Mapping[Job, RunResult], command: Sequence[str], wall: float) -> None:
     (work / "run_summary.txt").write_text(format_summary([results[j] for j in job_list]) + "\n",
@@ -93,7 +82,6 @@ def reproduce(out: str | Path, sizes: ExperimentSizes, *, jobs: int = 2, overwri
         res = run_batch(specs, jobs=jobs, executor=executor, progress=progress)
         results = {job_list[i]: r for i, r in zip(order, res)}
         runs_done = True
-        _fix_paths(tmp, str(tmp), str(final))
         _write_outputs(tmp, final, sizes, job_list, results, command, time.perf_counter() - t_start)
         swap_into_place(tmp, final)
     except KeyboardInterrupt:
