@@ -16,9 +16,11 @@ bar and its summary are the same for both executors. Each submitted run travels 
   threads: one thread = one simulation at a time.
 * **Results.** The worker sends the run folder back as a ``tar.gz``; the submitter writes it into
   ``--out`` through a hidden temporary folder renamed into place, under the same name as the local
-  executor. Paths of the worker's scratch folder inside the files are mapped back to the submitter's
-  paths, and the recorded configuration is the submitter's, so the files equal a local run's apart from
-  timing fields.
+  executor. The run folder records its own files relative to itself; the worker's copies of the
+  inputs named in ``metrics.json`` are mapped back to the submitter's (:func:`_to_submitter`) and the
+  recorded configuration is the submitter's, so the records equal a local run's apart from timing
+  fields (SUMO's own XML headers and logs name the worker's paths, as a local run's name its staging
+  folder).
 * **Lost workers.** A run whose worker dies mid-run is retried once on another worker; a second loss
   reports the run as failed (one summary row) and the batch goes on. Each start of a run is logged as a
   scheduler event, so only runs that had started count as lost (not those merely queued on the dead
@@ -54,10 +56,11 @@ from dataclasses import dataclass
 from functools import partial
 from pathlib import Path, PurePosixPath
 from typing import Any, Callable, Mapping, Sequence
-from xml.sax.saxutils import escape as _xml_escape
 
 from controller.errors import ConfigError, ControllerError, InputError, OutputError
-from controller.runs.runner import RunResult, RunSpec, _clean_nan, _finalize, _write_json, execute_run, run_name
+from controller.runs.paths import record_metrics, record_paths
+from controller.runs.runner import (RunResult, RunSpec, _clean_nan, _finalize, _tree_root, _write_json, execute_run,
+                                    run_name, write_command_txt)
 from controller.runs.scenario import resolve_scenario_path
 from controller.runs.staging import partial_sibling
 
@@ -134,7 +137,8 @@ class _Package:
     digests: Mapping[str, str]
     input_bytes: int
     origin_root: str
-    """The submitter's folder the relative paths start from (paths in the outputs are mapped back)."""
+    """The submitter's folder the relative paths start from (the inputs named in metrics.json are mapped
+    back to it)."""
 
 
 @dataclass(frozen=True)
@@ -380,7 +384,8 @@ def _remote_run(package: _Package, files: Mapping[str, bytes], topic: str) -> _O
         spec = package.spec
         config = spec.config.replace(scenario=str(stage / package.scenario_rel),
                                      demand=str(stage / package.demand_rel))
-        local = dataclasses.replace(spec, config=config, out_dir=str(out), overwrite=False)
+        # the submitter records its inputs against its own tree root (_write_run_folder)
+        local = dataclasses.replace(spec, config=config, out_dir=str(out), overwrite=False, tree_root=None)
         result = _run_in_subprocess(local, tmp)
         archive = _pack_folder(Path(result.folder)) if result.ok and result.folder else None
         return _Outcome(result, archive, str(stage), str(out), worker, attempt)
@@ -396,55 +401,47 @@ def _lost_message(losses: int, last_worker: str | None) -> str:
 
 # --- submitter side: results -----------------------------------------------------------------
 
-def _prefix(path: str) -> str:
-    return path if path.endswith(os.sep) else path + os.sep
+def _to_submitter(obj: Any, outcome: _Outcome, origin_root: str, out_dir: Path) -> Any:
+    """``obj`` (a string, or lists and dicts of them) with the worker's folders named as this machine's.
 
+    What is left of path translation now that a run folder records its own files relative to itself: the
+    worker ran on its own copies of the inputs, in a stage of its scratch folder, so ``metrics.json``
+    names the scenario, demand and additional files there (``scenario``, ``demand``, ``sumo_command``);
+    they become the submitter's originals below ``origin_root``. A failed run's error message may also
+    name the worker's output folder, which becomes ``out_dir``. SUMO's own files (XML headers,
+    ``sumo.log``) keep the paths SUMO was started with, as a local run's keep its staging folder.
+    """
+    pairs = [(root if root.endswith(os.sep) else root + os.sep, new if new.endswith(os.sep) else new + os.sep)
+             for root, new in ((outcome.stage_root, origin_root), (outcome.out_root, str(out_dir))) if root]
 
-def _translation(outcome: _Outcome, origin_root: str, out_dir: Path) -> list[tuple[str, str]]:
-    pairs = []
-    if outcome.stage_root:
-        pairs.append((_prefix(outcome.stage_root), _prefix(origin_root)))
-    if outcome.out_root:
-        pairs.append((_prefix(outcome.out_root), _prefix(str(out_dir))))
-    return pairs
-
-
-def _translate_text(text: str, pairs: Sequence[tuple[str, str]]) -> str:
-    for old, new in pairs:
-        text = text.replace(old, new)
-    return text
-
-
-def _translate_bytes(data: bytes, pairs: Sequence[tuple[str, str]]) -> bytes:
-    for old, new in pairs:
-        variants = {(old, new), (_xml_escape(old, {'"': "&quot;"}), _xml_escape(new, {'"': "&quot;"}))}
-        for o, n in variants:
-            data = data.replace(o.encode("utf-8"), n.encode("utf-8"))
-    return data
-
-
-def _translate_json(obj: Any, pairs: Sequence[tuple[str, str]]) -> Any:
-    if isinstance(obj, str):
-        return _translate_text(obj, pairs)
-    if isinstance(obj, list):
-        return [_translate_json(v, pairs) for v in obj]
-    if isinstance(obj, dict):
-        return {k: _translate_json(v, pairs) for k, v in obj.items()}
-    return obj
+    def walk(v: Any) -> Any:
+        if isinstance(v, str):
+            for old, new in pairs:
+                v = v.replace(old, new)
+            return v
+        if isinstance(v, list):
+            return [walk(x) for x in v]
+        if isinstance(v, dict):
+            return {k: walk(x) for k, x in v.items()}
+        return v
+    return walk(obj)
 
 
 def _write_run_folder(spec: RunSpec, outcome: _Outcome, origin_root: str) -> Path:
-    """Unpack a worker's run folder into ``spec.out_dir`` atomically, paths mapped to this machine."""
+    """Unpack a worker's run folder into ``spec.out_dir`` atomically. ``metrics.json`` names this
+    machine's inputs, recorded as a local run records them (``spec.tree_root``); ``config.json`` is the
+    submitter's own configuration; ``command.txt`` is written from both."""
     name = run_name(spec.config)
     out_dir = Path(spec.out_dir).expanduser().resolve()
     final = out_dir / name
-    pairs = _translation(outcome, origin_root, out_dir)
-    own_config = _clean_nan(spec.config.to_dict())
+    tree_root = _tree_root(spec)
+    own_config = record_paths(_clean_nan(spec.config.to_dict()), final, tree_root=tree_root)
     try:
         work = partial_sibling(final)
     except OSError as exc:
         raise OutputError(f"{out_dir}: cannot create the run folder ({exc.strerror or exc})") from None
     try:
+        metrics = None
         with tarfile.open(fileobj=io.BytesIO(outcome.archive or b""), mode="r:gz") as tar:
             for member in tar.getmembers():
                 if not member.isfile():
@@ -452,25 +449,22 @@ def _write_run_folder(spec: RunSpec, outcome: _Outcome, origin_root: str) -> Pat
                 target = _safe_target(work, member.name)
                 fh = tar.extractfile(member)
                 data = fh.read() if fh is not None else b""
-                if target.suffix == ".json" and target.parent == work:
-                    try:
-                        doc = json.loads(data)
-                    except ValueError:
-                        doc = None
-                    if doc is not None:
-                        new = _translate_json(doc, pairs)
-                        if target.name == "config.json":
-                            new = own_config
-                        elif target.name == "metrics.json" and isinstance(new, dict) and "config" in new:
-                            new["config"] = own_config
-                        if new != doc or target.name in ("config.json", "metrics.json"):
-                            target.parent.mkdir(parents=True, exist_ok=True)
-                            _write_json(target, new)
-                            continue
                 target.parent.mkdir(parents=True, exist_ok=True)
-                target.write_bytes(_translate_bytes(data, pairs))
+                if target.parent == work and target.name == "metrics.json":
+                    metrics = json.loads(data)
+                elif target.parent != work or target.name not in ("config.json", "command.txt"):
+                    target.write_bytes(data)
+        if not isinstance(metrics, dict):
+            raise OutputError(f"{final}: the dask worker sent the run folder back without metrics.json")
+        metrics = record_metrics(_to_submitter(metrics, outcome, origin_root, out_dir), final,
+                                 tree_root=tree_root)
+        metrics["config"] = own_config
+        _write_json(work / "metrics.json", metrics)
+        _write_json(work / "config.json", own_config)
+        write_command_txt(work / "command.txt", metrics.get("command", spec.command),
+                          metrics.get("sumo_command", []))
         _finalize(work, final, spec.overwrite)
-    except (OSError, tarfile.TarError, EOFError, zlib.error) as exc:
+    except (OSError, ValueError, tarfile.TarError, EOFError, zlib.error) as exc:
         shutil.rmtree(work, ignore_errors=True)
         raise OutputError(f"{final}: cannot write the run folder sent back by the dask worker "
                           f"({type(exc).__name__}: {exc})".splitlines()[0]) from None
@@ -617,9 +611,9 @@ class DaskRunExecutor(cf.Executor):
                     folder = _write_run_folder(spec, outcome, package.origin_root)
                     result = RunResult(res.name, True, str(folder), None, res.wall_time_s, res.summary)
                 else:
-                    pairs = _translation(outcome, package.origin_root, Path(spec.out_dir).expanduser().resolve())
-                    result = RunResult(res.name, False, None, _translate_text(res.error or "failed", pairs),
-                                       res.wall_time_s, res.summary)
+                    error = _to_submitter(res.error or "failed", outcome, package.origin_root,
+                                          Path(spec.out_dir).expanduser().resolve())
+                    result = RunResult(res.name, False, None, error, res.wall_time_s, res.summary)
                 if outcome.attempt > 1:
                     log.warning("run %s: attempt %d on %s: %s", name, outcome.attempt, outcome.worker,
                                 "ok" if result.ok else "failed")
