@@ -147,6 +147,38 @@ def test_dask_matches_local(client, base, demands, reference, tmp_path, chdir_ro
         assert m["scenario"] == str(SCEN / "intersection.sumocfg")
 
 
+def test_dask_run_in_a_tree_records_like_a_local_run(client, tmp_path):
+    """RunSpec.tree_root on dask: the inputs below the tree are recorded relative to the run folder, as
+    a local run records them (nothing names the worker's stage), and the moved tree still resolves."""
+    import dataclasses
+
+    from controller.runs.paths import resolve_recorded
+    from controller.runs.runner import RunSpec
+
+    tree = tmp_path / "tree"
+    shutil.copytree(SCEN, tree / "scenario")
+    config = RunConfig(scenario=str(tree / "scenario" / "intersection.sumocfg"),
+                       demand=str(tree / "scenario" / "platoons.rou.xml"), end_s=END_S, mpr=0.5)
+    local_spec = RunSpec(config, str(tree / "local"), command=("test",), quiet=True, tree_root=str(tree))
+    (local,) = run_batch([local_spec], jobs=1, progress=False)
+    dask_spec = dataclasses.replace(local_spec, out_dir=str(tree / "dask"))
+    with _executor(client) as ex:
+        (remote,) = run_batch([dask_spec], executor=ex, progress=False)
+    assert local.ok and remote.ok, (local.error, remote.error)
+    a, b = Path(local.folder), Path(remote.folder)
+    ma, mb = (json.loads((f / "metrics.json").read_text()) for f in (a, b))
+    assert mb["scenario"] == ma["scenario"] == "../../scenario/intersection.sumocfg"
+    assert mb["sumo_command"] == ma["sumo_command"]
+    assert (b / "config.json").read_bytes() == (a / "config.json").read_bytes()
+    assert (b / "command.txt").read_bytes() == (a / "command.txt").read_bytes()
+    assert (b / "vehicles.csv").read_bytes() == (a / "vehicles.csv").read_bytes()
+    moved = tmp_path / "moved"
+    shutil.move(str(tree), str(moved))
+    b = moved / "dask" / b.name
+    assert resolve_recorded(b, mb["scenario"]) == moved / "scenario" / "intersection.sumocfg"
+    assert resolve_recorded(b, mb["demand"]).is_file()
+
+
 def test_worker_killed_mid_run_is_retried(client, base, demands, reference, tmp_path, chdir_root, caplog):
     out = tmp_path / "dask"
     specs = build_specs(base, demands, str(out), command=["test"])

@@ -6,11 +6,14 @@ were (only a completed sweep replaces them)."""
 from __future__ import annotations
 
 import csv
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from controller.runs.paths import resolve_recorded
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "stress.py"
@@ -158,6 +161,17 @@ def test_failed_or_interrupted_overwrite_keeps_previous_sweep_success_replaces_i
     assert len(runs) == 2
     for run in runs:
         m = json.loads((run / "metrics.json").read_text())
-        assert Path(m["scenario"]).is_file() and Path(m["scenario"]).is_relative_to(out), m["scenario"]
-        assert Path(m["demand"]).is_file() and Path(m["demand"]).is_relative_to(out), m["demand"]
+        # the scenario and demand built in the tree are recorded relative to the run folder
+        for key in ("scenario", "demand"):
+            assert not Path(m[key]).is_absolute(), m[key]
+            path = resolve_recorded(run, m[key])
+            assert path.is_file() and path.is_relative_to(out), m[key]
         assert ".partial-" not in (run / "config.json").read_text() + (run / "command.txt").read_text()
+    # a moved sweep still names its own inputs
+    moved = tmp_path / "moved"
+    shutil.move(str(out), str(moved))
+    for run in sorted((moved / "runs").iterdir()):
+        m = json.loads((run / "metrics.json").read_text())
+        for key in ("scenario", "demand"):
+            assert resolve_recorded(run, m[key]).is_file() and resolve_recorded(run, m[key]).is_relative_to(moved)
+        assert resolve_recorded(run, "statistics.xml").is_file()

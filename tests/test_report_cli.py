@@ -372,3 +372,59 @@ def test_cli_overwrite_keeps_user_png(tmp_path):
     res = report_cli(str(tmp_path / "b"), "--out", str(out), "--overwrite")
     assert res.returncode == 0, res.stderr
     assert sorted(p.name for p in out.iterdir()) == before
+
+
+def test_moved_run_folders_still_report(tmp_path):
+    """Run folders record their files relative to themselves, and inputs below RunSpec.tree_root
+    relative to the run folder: a tree moved elsewhere (shutil.move) still finds its scenario, so the
+    report reads the green starts of the moved network."""
+    from controller.analysis.report_values import signal_program
+    from controller.runs.config import RunConfig
+    from controller.runs.run_folder import load_run
+    from controller.runs.runner import RunSpec, run_one
+
+    tree = tmp_path / "tree"
+    shutil.copytree(ROOT / "sumo_scenarios" / "intersection", tree / "scenario")
+    config = RunConfig(scenario=str(tree / "scenario" / "intersection.sumocfg"),
+                       demand=str(tree / "scenario" / DEMAND.rsplit("/", 1)[1]), end_s=120.0)
+    folder = run_one(RunSpec(config, str(tree / "runs"), quiet=True, tree_root=str(tree)))
+    m = json.loads((folder / "metrics.json").read_text())
+    assert m["scenario"] == "../../scenario/intersection.sumocfg"
+    assert m["demand"] == "../../scenario/platoons.rou.xml"
+    assert json.loads((folder / "config.json").read_text())["scenario"] == m["scenario"] == m["config"]["scenario"]
+    cmd = m["sumo_command"]
+    assert cmd[cmd.index("--statistic-output") + 1] == "statistics.xml"
+    assert cmd[cmd.index("-c") + 1] == m["scenario"]
+    assert (folder / "command.txt").read_text().splitlines()[1] == " ".join(cmd)
+    assert str(tmp_path) not in (folder / "command.txt").read_text() + json.dumps(cmd)
+
+    moved = tmp_path / "elsewhere" / "tree"
+    moved.parent.mkdir()
+    shutil.move(str(tree), str(moved))
+    run = load_run(moved / "runs" / folder.name)
+    assert run.resolve(m["scenario"]) == moved / "scenario" / "intersection.sumocfg"
+    for i, arg in enumerate(cmd):
+        if cmd[i - 1] in ("-c", "--route-files", "--additional-files", "--statistic-output", "--tripinfo-output",
+                          "--log"):
+            assert run.resolve(arg).is_file(), arg
+    prog, note = signal_program(run)
+    assert prog is not None, note
+
+    # without green counts and starts in metrics.json the report takes them from the moved network
+    mpath = moved / "runs" / folder.name / "metrics.json"
+    stripped = json.loads(mpath.read_text())
+    for entry in stripped["by_approach"].values():
+        del entry["passed_per_green"], entry["green_starts_s"]
+    mpath.write_text(json.dumps(stripped))
+    out = tmp_path / "rep"
+    write_report([moved / "runs"], out, ReportOptions(trajectories=False))
+    rows = read_csv(out / "green_phases.csv")
+    assert rows and all(r["green_start_source"] == "net" for r in rows)
+    got: dict[str, list[int]] = {}
+    starts: dict[str, list[float]] = {}
+    for r in rows:
+        got.setdefault(r["approach"], []).append(int(r["passed_veh"]))
+        starts.setdefault(r["approach"], []).append(float(r["green_start_s"]))
+    for lane, entry in m["by_approach"].items():
+        assert got[lane] == entry["passed_per_green"], lane
+        assert starts[lane] == pytest.approx(entry["green_starts_s"], abs=1e-6), lane

@@ -11,12 +11,15 @@ import glob
 import json
 import math
 import re
+import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+
+from controller.runs.paths import resolve_recorded
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "reproduce_paper.py"
@@ -98,14 +101,34 @@ def test_table2_means_match_vehicles_csv(quick_out):
             assert data["table2"][m][key] == pytest.approx(expected, rel=1e-5, abs=1e-6), (m, key)
 
 
-def test_run_folders_point_at_the_final_folder(quick_out):
+def test_run_folders_point_at_the_final_folder(quick_out, tmp_path):
     out, _wall, _proc = quick_out
-    metrics = glob.glob(str(out / "runs" / "table2" / "*" / "metrics.json"))
+    metrics = glob.glob(str(out / "runs" / "*" / "*" / "metrics.json"))
     assert metrics
     for f in metrics:
         text = Path(f).read_text(encoding="utf-8")
         assert f".{out.name}.partial-" not in text
-        assert str(out) in text
+        assert str(out) in text                    # the command line (--out)
+        m = json.loads(text)
+        run = Path(f).parent
+        # the demand built in the output folder is recorded relative to the run folder, and resolves into it
+        assert not Path(m["demand"]).is_absolute(), m["demand"]
+        assert resolve_recorded(run, m["demand"]).is_file()
+        assert resolve_recorded(run, m["demand"]).is_relative_to(out)
+        assert resolve_recorded(run, m["scenario"]).is_file()
+        for name in ("config.json", "command.txt"):
+            assert f".{out.name}.partial-" not in (run / name).read_text(encoding="utf-8")
+    # a copy moved elsewhere names its own inputs (the scenario variants of Fig. 6 too)
+    moved = tmp_path / "moved"
+    shutil.move(str(shutil.copytree(out, tmp_path / "copy")), str(moved))
+    variants = 0
+    for f in glob.glob(str(moved / "runs" / "*" / "*" / "metrics.json")):
+        m = json.loads(Path(f).read_text(encoding="utf-8"))
+        for key in ("demand", "scenario"):
+            path = resolve_recorded(Path(f).parent, m[key])
+            assert path.is_file() and (path.is_relative_to(moved) or Path(m[key]).is_absolute()), m[key]
+        variants += resolve_recorded(Path(f).parent, m["scenario"]).is_relative_to(moved / "scenarios")
+    assert variants > 0
 
 
 def test_existing_output_is_refused(quick_out):
