@@ -6,7 +6,8 @@
 - :mod:`~controller.runs.run_folder`: the run folder's ``vehicles.csv`` and ``metrics.json``, written
   and read (docs/outputs.md);
 - :mod:`~controller.runs.batch`, :mod:`~controller.runs.dask_executor`: many runs;
-- :mod:`~controller.runs.staging`: output folders written aside and renamed into place.
+- :mod:`~controller.runs.staging`: output folders written aside and renamed into place;
+- :mod:`~controller.runs.paths`: paths recorded relative to the run folder, and resolved back.
 """
 
 from controller.runs.config import RunConfig
