@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, Sequence
 
 from .params import Params
 
@@ -128,3 +128,60 @@ def terminal_time(distance_m: float, t_now_s: float, signal: SignalWindow, v_sta
             "signal.cycle_s: the coming green window is unreachable and the cycle length is "
             "unknown, so the next window cannot be computed")
     raise TerminalTimeError(f"max_cycles: no reachable green window within {max_cycles} cycles")
+
+
+# --- whole-platoon timing: which green a platoon uses, and how much of it fits ----------------
+
+class PlatoonTiming(NamedTuple):
+    """Result of :func:`platoon_green_timing`: the lead's arrival window and the members it carries."""
+
+    lead_earliest_s: float
+    """Earliest lead arrival at the stop line inside the green [s] (start of eq. 22's window)."""
+    lead_latest_s: float
+    """Latest lead arrival [s] so that the last member crossing with it still clears the green."""
+    tail_deadline_s: float
+    """Latest crossing of the platoon's last member [s] (the green's end less the end margin)."""
+    green_start_s: float
+    red_start_s: float
+    members: int
+    """How many members (lead first) cross in this green; fewer than the platoon's = a cut."""
+    window_index: int
+
+
+def platoon_green_timing(windows: "Sequence[tuple[float, float]]", now_s: float,
+                         earliest_s: "Sequence[float]", headway_time_s: float,
+                         start_margin_s: float = 0.0, end_margin_s: float = 0.0) -> PlatoonTiming | None:
+    """The first green window the platoon's lead can use, and how many members cross in it.
+
+    The rules (docs/methods.md, "Whole-platoon timing"):
+
+    * member ``j`` (lead = 0) cannot reach the stop line before ``earliest_s[j]`` (its own fastest
+      approach from where it is; for the lead also the vehicle ahead plus a headway), nor, in a
+      green that has not started yet, before the green's start plus ``start_margin_s``;
+    * members cross at least one equilibrium headway time ``headway_time_s`` (d*/v*) apart;
+    * the last member must cross ``end_margin_s`` before the green ends;
+    * a green that cannot take the whole platoon takes as many members as fit (at least the lead):
+      the platoon is cut there and the rest waits for the next green;
+    * a green the lead cannot reach at all is skipped.
+
+    ``windows`` are (green start, green end) pairs in time order; a window green now starts at
+    ``now_s``. Returns None when no window is usable.
+    """
+    members = len(earliest_s)
+    if members < 1:
+        raise TerminalTimeError("earliest_s: needs one time per member, the lead first")
+    if not math.isfinite(headway_time_s) or headway_time_s <= 0:
+        raise TerminalTimeError(f"headway_time_s: must be finite and > 0, got {headway_time_s!r}")
+    for k, (g, r) in enumerate(windows):
+        start = max(earliest_s[0], g + (start_margin_s if g > now_s + 1e-9 else 0.0))
+        deadline = r - end_margin_s
+        if start > deadline:
+            continue
+        carried, t = 1, start
+        while carried < members:
+            t = max(t + headway_time_s, earliest_s[carried])
+            if t > deadline + 1e-9:
+                break
+            carried += 1
+        return PlatoonTiming(start, deadline - (carried - 1) * headway_time_s, deadline, g, r, carried, k)
+    return None

@@ -26,10 +26,10 @@ class ImpossibleWindow(OnePlusNPlusOne):
 
     name = "test-impossible"
 
-    def _signal_window(self, snap, lead, ahead=None):
+    def _signal_window(self, snap, lead, ahead, members):
         now = snap.time_s
         g, r = now + 1.0, now + 3.0
-        return SignalWindow(g, r, None), g, r
+        return SignalWindow(g, r, None), g, r, len(members), r
 
 
 class _RaisingCoordinator:

@@ -19,7 +19,10 @@ from typing import TYPE_CHECKING, Any, ClassVar, Mapping
 import numpy as np
 
 from cloud_coordinator import AheadTrajectory, Coordinator, SignalWindow, form_platoons
+from cloud_coordinator.platoon import PlatoonSnapshot
+from cloud_coordinator.timing import platoon_green_timing
 from cloud_coordinator.coordinator import CoordinatorOptions, Plan
+from cloud_coordinator.models import ov_backward_free, ov_forward_free
 from cloud_coordinator.ocp import OcpOptions
 from cloud_coordinator.problems import ProblemRecorder
 from cloud_coordinator.solvers import SolverOptions
@@ -84,12 +87,27 @@ class PlatoonRecord:
     override_deficit_mps: list[float] = field(default_factory=list)
     """Planned speed - SUMO speed of the controlled CAVs at every step SUMO overrode their
     command (summarised at the end: how much, not only how often)."""
+    tail_id: str = ""
+    """The platoon's last member (trailing CAV, else the last guided vehicle, else the lead)."""
+    tail_deadline_s: float = math.nan
+    """Latest crossing of the last member that the timing allowed (green end less the margin) [s]."""
+    tail_cross_s: float | None = None
+    """When the last member actually crossed the stop line [s]."""
+    members_cut: int = 0
+    """Vehicles the last plan left out because the green could not take them (green-capacity split)."""
 
     @property
     def arrived_in_window(self) -> bool | None:
         if self.lead_cross_s is None:
             return None
         return self.window_start_s - 0.5 <= self.lead_cross_s <= self.window_end_s + 1e-6
+
+    @property
+    def tail_in_green(self) -> bool | None:
+        """The last member crossed before the green it was planned for ended (None: not yet)."""
+        if self.tail_cross_s is None or not math.isfinite(self.tail_deadline_s):
+            return None
+        return self.tail_cross_s <= self.tail_deadline_s + END_MARGIN_S + 1e-6
 
 
 @dataclass
@@ -108,13 +126,31 @@ class _Active:
     """The members of the platoon snapshot the plan was made for (lead first)."""
 
 
-def _window_for(windows: list[tuple[float, float]], earliest_s: float) -> tuple[float, float, int]:
-    """The first green window ending after ``earliest_s``, its start moved to ``earliest_s``."""
-    for k, (g, r) in enumerate(windows):
-        if r > earliest_s:
-            return max(g, earliest_s), r, k
-    g, r = windows[-1]
-    return max(g, earliest_s), max(r, earliest_s + 1.0), len(windows) - 1
+#: The last member of a platoon must cross this long before its green ends [s] (whole-platoon timing;
+#: 0: at the yellow's onset a vehicle that close cannot stop comfortably, and SUMO lets it pass).
+END_MARGIN_S = 0.0
+
+#: How the green window of a platoon is chosen (method option ``platoon_timing``):
+#: "whole" = the whole platoon crosses in it, cut where it cannot (docs/methods.md); "lead" = the
+#: lead's arrival alone decides, as in the paper (and before whole-platoon timing).
+PLATOON_TIMINGS = ("whole", "lead")
+
+
+def _green_to_use(windows: list[tuple[float, float]], now_s: float, dist_m: float, speed_mps: float,
+                  v_target_mps: float, accel_mps2: float = 1.0) -> float:
+    """Start of the green a vehicle no plan covers will cross in [s]: the first window that is
+    still green when it arrives (accelerating at ``accel_mps2`` towards ``v_target_mps``)."""
+    v0 = min(max(speed_mps, 0.0), v_target_mps)
+    d_acc = (v_target_mps ** 2 - v0 ** 2) / (2.0 * accel_mps2)
+    if dist_m <= d_acc:
+        travel = (-v0 + math.sqrt(v0 * v0 + 2.0 * accel_mps2 * max(dist_m, 0.0))) / accel_mps2
+    else:
+        travel = (v_target_mps - v0) / accel_mps2 + (dist_m - d_acc) / v_target_mps
+    arrival = now_s + travel
+    for g, r in windows:
+        if r > arrival:
+            return max(g, now_s)
+    return max(windows[-1][0], now_s)
 
 
 #: Method option checks of :class:`PlatoonMethod`: option -> (kind, least value, null allowed).
@@ -140,6 +176,9 @@ _OPTION_CHECKS: dict[str, tuple[str, float, bool]] = {
     "record_problems": ("bool", 0, False),
     "members_lead_again": ("bool", 0, False),
     "exact_cav_states": ("bool", 0, False),
+    "platoon_timing": ("choice", 0, False),
+    "ahead_windows": ("bool", 0, False),
+    "green_start_margin_s": ("non_negative", 0, False),
 }
 
 
@@ -152,6 +191,8 @@ def _check_platoon_options(method: str, opts: Mapping[str, Any]) -> None:
         is_number = isinstance(val, (int, float)) and not isinstance(val, bool)
         if kind == "bool":
             ok, want = isinstance(val, bool), "true or false"
+        elif kind == "choice":
+            ok, want = val in PLATOON_TIMINGS, " or ".join(repr(c) for c in PLATOON_TIMINGS)
         elif kind == "int":
             ok, want = isinstance(val, int) and not isinstance(val, bool) and val >= least, \
                 f"an integer >= {least:g}"
@@ -193,10 +234,13 @@ class PlatoonMethod(Method):
         "min_plan_distance_m": 30.0,
         "missed_window_s": 2.0,
         "ahead_gap_time_s": None,
-        "members_lead_again": False,
+        "members_lead_again": True,
         "max_iter": None,
         "record_problems": False,
         "exact_cav_states": True,
+        "platoon_timing": "whole",
+        "ahead_windows": False,
+        "green_start_margin_s": 0.0,
     }
 
     @classmethod
@@ -225,16 +269,26 @@ class PlatoonMethod(Method):
         self.max_gap_m = (float(params.h_c_m) + GUIDANCE_MARGIN_M if opts["max_gap_m"] is None
                           else float(opts["max_gap_m"]))
         """Guidance range [m]: a vehicle farther than this behind its leader is not guided."""
+        self.guided_free_speed = float(ov_forward_free(params) + ov_backward_free(params))
+        """BLOV's free speed (2p - 1) v_max [m/s]: no guided vehicle approaches faster."""
+        self.headway_time_s = self.coordinator.d_star / self.coordinator.v_star
+        """Equilibrium headway time d*/v* [s]: members of a platoon cross this far apart."""
         gap_time = opts["ahead_gap_time_s"]
-        self.ahead_gap_time_s = (self.coordinator.d_star / self.coordinator.v_star
-                                 if gap_time is None else float(gap_time))
+        self.ahead_gap_time_s = self.headway_time_s if gap_time is None else float(gap_time)
+        self.start_margin_s = float(opts["green_start_margin_s"])
+        """The lead reaches the line no sooner than this after its green starts [s]."""
+        self._tails: dict[str, PlatoonRecord] = {}
+        self._lead_again_until: dict[str, float] = {}
+        """Trailing CAVs of ended platoons that may lead the vehicles behind them, with the end of the
+        green their platoon carried them in [s]."""
+        """Last members of ended platoons, until they cross (their crossing time is recorded)."""
         self.active: dict[str, _Active] = {}          # lead id -> platoon
         self.member_of: dict[str, str] = {}           # vehicle id -> lead id of its platoon
         self.led: set[str] = set()                    # CAVs that have led a platoon to its end
         self.records: list[PlatoonRecord] = []
         self.counts = {"platoons_formed": 0, "plans": 0, "replans": 0, "fallbacks": 0,
                        "missed_window_replans": 0, "trailing_lost": 0, "lead_lost": 0,
-                       "members_left": 0, "replans_skipped": 0}
+                       "members_left": 0, "replans_skipped": 0, "platoons_cut": 0}
         self.replan_triggers: dict[str, int] = {}
         """Event-triggered mode: why each periodic check re-planned (members, position, speed)."""
         self.fallback_reasons: dict[str, int] = {}
@@ -280,7 +334,13 @@ class PlatoonMethod(Method):
                 return AheadTrajectory(vehicle.id, plan.t_grid, arrays[0],
                                        np.maximum(arrays[1], 0.0), vehicle.length_m)
         info = self.context.signal_windows(vehicle.id) if self.context is not None else None
-        green = info.windows[0][0] if info is not None and info.windows else snap.time_s
+        if info is None or not info.windows:
+            green = snap.time_s
+        elif self.opts["ahead_windows"]:
+            green = _green_to_use(list(info.windows), snap.time_s, float(vehicle.dist_to_stop_m),
+                                  float(vehicle.speed_mps), self.coordinator.v_star)
+        else:
+            green = info.windows[0][0]
         spacing = (leader_length_m or 0.0) + float(vehicle.min_gap_m)
         t, x, v = free_vehicle_prediction(snap.time_s, -float(vehicle.dist_to_stop_m),
                                            float(vehicle.speed_mps), green, self.coordinator.v_star,
@@ -304,14 +364,16 @@ class PlatoonMethod(Method):
             return None
         return psnaps[0], [v.id for v in lane]
 
-    def _earliest_arrival_s(self, lead: "SnapshotVehicle") -> float:
-        """Shortest time [s] for the lead to reach the stop line: full a_max up to the eq. 22 cap.
+    def _earliest_arrival_s(self, lead: "SnapshotVehicle", cap: float | None = None) -> float:
+        """Shortest time [s] for a vehicle to reach the stop line: full a_max up to ``cap`` (default
+        the eq. 22 cap, for a controlled CAV).
 
         Eq. 22 only bounds the average speed; from a low speed a short window can still be out of
         reach with a_max, which would make the OCP's terminal constraint infeasible.
         """
         prm = self.params
-        cap = min(prm.v_max_mps, 0.5 * (prm.v_max_mps + self.coordinator.v_star))
+        if cap is None:
+            cap = min(prm.v_max_mps, 0.5 * (prm.v_max_mps + self.coordinator.v_star))
         d = max(0.0, float(lead.dist_to_stop_m))
         v0 = min(max(0.0, float(lead.speed_mps)), cap)
         a = prm.a_max_mps2
@@ -320,25 +382,64 @@ class PlatoonMethod(Method):
             return (-v0 + math.sqrt(v0 * v0 + 2.0 * a * d)) / a
         return (cap - v0) / a + (d - d_acc) / cap
 
-    def _signal_window(self, snap: "Snapshot", lead: "SnapshotVehicle",
-                       ahead: AheadTrajectory | None) -> tuple[SignalWindow, float, float] | None:
+    def _signal_window(self, snap: "Snapshot", lead: "SnapshotVehicle", ahead: AheadTrajectory | None,
+                       members: "list[SnapshotVehicle]") -> tuple[SignalWindow, float, float, int, float] | None:
+        """(eq. 22 window, its start and end, members carried, tail deadline) for the platoon.
+
+        ``platoon_timing`` "whole": :func:`cloud_coordinator.timing.platoon_green_timing` (the lead
+        arrives late enough for SUMO not to stop it at the red, early enough for the last member to
+        clear the green; a green that cannot take the whole platoon takes what fits). "lead": the
+        first green ending after the lead's earliest arrival, whatever the platoon behind it.
+        """
         info = self.context.signal_windows(lead.id) if self.context is not None else None
         if info is None or not info.windows:
             return None
-        earliest = snap.time_s + self._earliest_arrival_s(lead)
+        now = snap.time_s
+        earliest = now + self._earliest_arrival_s(lead)
         if ahead is not None:
             arrival = arrival_time(ahead.t_s, ahead.position_m, ahead.speed_mps)
             earliest = max(earliest, arrival + self.ahead_gap_time_s)
-        g, r, _k = _window_for(list(info.windows), earliest)
-        now = snap.time_s
+        windows = list(info.windows)
+        until = self._lead_again_until.get(lead.id)
+        if until is not None:
+            # a trailing CAV leading again keeps the green its platoon carried it in
+            windows = [w for w in windows if w[0] < until]
+            if not windows:
+                return None
+        whole = self.opts["platoon_timing"] == "whole"
+        # a member cannot arrive before its own fastest approach: a controlled CAV up to the eq. 22 cap,
+        # a guided vehicle up to BLOV's free speed (2p - 1) v_max
+        earliest_s = [earliest] + [
+            now + self._earliest_arrival_s(v, None if k == len(members) - 1 and v.kind == CAV
+                                           and self.coordinator_method == "1+n+1" else self.guided_free_speed)
+            for k, v in enumerate(members) if k > 0]
+        timing = platoon_green_timing(windows, now, earliest_s, self.headway_time_s,
+                                      self.start_margin_s if whole else 0.0,
+                                      END_MARGIN_S if whole else 0.0)
+        if timing is None:              # no window reachable: aim at the last one, late
+            g, r = windows[-1]
+            g, r, carried, deadline = max(g, earliest), max(r, earliest + 1.0), len(members), math.nan
+        elif whole:
+            g, r, carried = timing.lead_earliest_s, timing.lead_latest_s, timing.members
+            deadline = timing.tail_deadline_s
+        else:
+            g, r, carried, deadline = timing.lead_earliest_s, timing.red_start_s, len(members), math.nan
         if g <= now + 1e-9:
             # green now: SignalWindow wants the red start first and the next green after it
-            nxt = [w for w in info.windows if w[0] > r]
+            nxt = [w for w in windows if w[0] > r]
             next_green = nxt[0][0] if nxt else r + (info.cycle_s or 60.0) / 2
             window = SignalWindow(next_green, r, info.cycle_s)
         else:
             window = SignalWindow(g, r, info.cycle_s)
-        return window, g, r
+        return window, g, r, carried, deadline
+
+    def _cut(self, psnap: PlatoonSnapshot, carried: int) -> PlatoonSnapshot:
+        """The first ``carried`` members of a platoon (green-capacity split); a CAV that ends the
+        cut part is its trailing CAV (1+n+1)."""
+        kept = psnap.vehicles[:carried]
+        if self.coordinator_method == "1+n+1" and len(kept) >= 2 and kept[-1].is_cav:
+            return PlatoonSnapshot(kept[0], kept[1:-1], kept[-1])
+        return PlatoonSnapshot(kept[0], kept[1:], None)
 
     def _plan(self, snap: "Snapshot", lead: "SnapshotVehicle", previous: _Active | None) -> bool:
         try:
@@ -347,10 +448,15 @@ class PlatoonMethod(Method):
                 return False
             psnap, _ = formed
             ahead = self._predict_ahead(snap, lead)
-            sig = self._signal_window(snap, lead, ahead)
+            sig = self._signal_window(snap, lead, ahead, [snap.vehicles[v] for v in psnap.vehicle_ids])
             if sig is None:
                 return False
-            window, g, r = sig
+            window, g, r, carried, tail_deadline = sig
+            members_cut = len(psnap.vehicles) - carried
+            if lead.id in self._lead_again_until and carried < 2:
+                return False            # nobody behind it fits into its green: nothing to lead
+            if members_cut > 0:
+                psnap = self._cut(psnap, carried)
             warm = previous.plan.warm_start if previous is not None and previous.following else None
             plan = self.coordinator.plan(psnap, window, snap.time_s, warm_start=warm, ahead=ahead)
         except Exception as exc:  # noqa: BLE001 - planning should not raise; never into SUMO
@@ -387,6 +493,9 @@ class PlatoonMethod(Method):
             rec.trailing_id, rec.guided_ids = trailing, list(guided)
             rec.t_f_s, rec.window_start_s, rec.window_end_s = float(plan.t_f), g, r
             self._release_members(previous, keep=set(ids))
+        rec.tail_id, rec.tail_deadline_s, rec.members_cut = ids[-1], float(tail_deadline), members_cut
+        if members_cut:
+            self.counts["platoons_cut"] += 1
         rec.plans += 1
         self.build_ms_total += 1000.0 * d.build_time_s
         if d.iterations >= 0:          # a solve ran (not a fallback decided before solving)
@@ -443,21 +552,29 @@ class PlatoonMethod(Method):
 
     def _end(self, act: _Active, snap: "Snapshot", actuator: "Actuator", reason: str) -> None:
         act.record.end_reason = reason
+        if act.record.tail_id and act.record.tail_cross_s is None:
+            self._tails[act.record.tail_id] = act.record
         for vid in (act.lead_id, act.trailing_id, *act.guided_ids):
             if vid and vid in snap.vehicles and snap.vehicles[vid].kind == CAV:
                 actuator.release(vid)
         self._release_members(act)
         del self.active[act.lead_id]
         self.led.add(act.lead_id)
-        if not self.opts["members_lead_again"]:
-            # one plan per platoon (the paper's): its other members do not lead a new one
-            self.led.update(v for v in (act.trailing_id, *act.record.guided_ids) if v)
+        # guided vehicles keep following the platoon ahead of them; the trailing CAV, still in the CZ,
+        # may lead the vehicles behind it, which no plan covers (members_lead_again)
+        self.led.update(act.record.guided_ids)
+        if act.trailing_id:
+            if self.opts["members_lead_again"] and math.isfinite(act.record.tail_deadline_s):
+                self._lead_again_until[act.trailing_id] = act.record.tail_deadline_s
+            else:
+                self.led.add(act.trailing_id)
 
     # --- hooks --------------------------------------------------------------------------------
     def on_step(self, snap: "Snapshot", actuator: "Actuator") -> None:
         t = snap.time_s
         vehicles = snap.vehicles
         self._track(snap, actuator)
+        self._track_tails(snap)
         # 1. platoons whose lead left the CZ, or lost members
         for act in list(self.active.values()):
             lead = vehicles.get(act.lead_id)
@@ -541,6 +658,17 @@ class PlatoonMethod(Method):
                 self._commanded[vid] = (act, plan)
             self._guided_cav_commands(snap, act, actuator)
 
+    def _track_tails(self, snap: "Snapshot") -> None:
+        """Record when the last members of ended platoons cross the stop line."""
+        if not self._tails:
+            return
+        for vid in list(self._tails):
+            v = snap.vehicles.get(vid)
+            if v is None:
+                del self._tails[vid]          # left the observed area without a crossing seen
+            elif v.zone == MZ or not v.dist_to_stop_m > 0:
+                self._tails.pop(vid).tail_cross_s = snap.time_s
+
     def _guided_cav_commands(self, snap: "Snapshot", act: _Active, actuator: "Actuator") -> None:
         ids = [g for g in act.guided_ids if g in snap.vehicles and snap.vehicles[g].kind == CAV
                and snap.vehicles[g].zone == CZ]
@@ -588,6 +716,7 @@ class PlatoonMethod(Method):
         deficits = [d for r in self.records for d in r.override_deficit_mps]
         iters = [i for r in self.records for i in r.iterations if i >= 0]
         arrived = [r.arrived_in_window for r in self.records if r.arrived_in_window is not None]
+        tails = [r.tail_in_green for r in self.records if r.tail_in_green is not None]
         rows = []
         for r in self.records:
             row = asdict(r)
@@ -597,6 +726,7 @@ class PlatoonMethod(Method):
                                                   if row_deficits else None)
             row["override_deficit_max_mps"] = round(max(row_deficits), 4) if row_deficits else None
             row["arrived_in_window"] = r.arrived_in_window
+            row["tail_in_green"] = r.tail_in_green
             row["plan_speed_error_max_mps"] = round(max(errs), 4) if errs else None
             rows.append(row)
         return {
@@ -615,6 +745,9 @@ class PlatoonMethod(Method):
             "iterations_median": statistics.median(iters) if iters else None,
             "leads_arrived_in_window": sum(bool(a) for a in arrived),
             "leads_arrived": len(arrived),
+            "tails_crossed_in_green": sum(bool(a) for a in tails),
+            "tails_crossed": len(tails),
+            "platoon_timing": self.opts["platoon_timing"],
             "override_steps": len(deficits),
             "override_deficit_median_mps": round(statistics.median(deficits), 4) if deficits else None,
             "platoons": rows,
