@@ -51,6 +51,10 @@ class CoordinatorOptions:
     """Largest accepted violation of a hard constraint (m/s^2, m/s, m)."""
     fallback_horizon_s: float = 20.0
     """Horizon [s] of a fallback plan when t_f is unknown."""
+    one_plus_n_uses_plant_p: bool = False
+    """"1+n" predicts its guided vehicles with p = 1 (no backward-looking effect, the paper's
+    benchmark); True predicts them with the plant's p, so that an ablation can show the effect of
+    the trailing CAV apart from the effect of the prediction model."""
     max_cached_solvers: int | None = None
     """Most platoon structures whose built solvers are kept (the least recently used is dropped
     first and rebuilt when needed again); None keeps all. Each costs memory (a cold and a warm
@@ -202,10 +206,18 @@ class Coordinator:
         """Solvers dropped from the cache (``max_cached_solvers``) so far."""
 
     # --- structure ----------------------------------------------------------------------------
+    @property
+    def prediction_params(self) -> Params:
+        """The parameters of the guided vehicles' prediction: p = 1 for "1+n" (unless
+        ``one_plus_n_uses_plant_p``), the plant's otherwise."""
+        if self.method == "1+n" and not self.options.one_plus_n_uses_plant_p:
+            return self.params.replace(p=1.0)
+        return self.params
+
     def model_for(self, snapshot: PlatoonSnapshot) -> PlatoonModel:
         """The prediction model this coordinator uses for a snapshot."""
         if self.method == "1+n":
-            return PlatoonModel(snapshot.n, False, self.params.replace(p=1.0))
+            return PlatoonModel(snapshot.n, False, self.prediction_params)
         return PlatoonModel(snapshot.n, snapshot.trailing is not None, self.params)
 
     def _key(self, model: PlatoonModel) -> tuple:
@@ -240,8 +252,7 @@ class Coordinator:
         """Build the solvers for these platoon sizes ahead of time (optional)."""
         for n in n_values:
             has_t = with_trailing and self.method == "1+n+1"
-            prm = self.params.replace(p=1.0) if self.method == "1+n" else self.params
-            self.solver_for(PlatoonModel(int(n), has_t, prm))
+            self.solver_for(PlatoonModel(int(n), has_t, self.prediction_params))
 
     @staticmethod
     def _members(snapshot: PlatoonSnapshot, model: PlatoonModel):

@@ -66,3 +66,16 @@ def test_equilibrium_headway_time_of_table1():
     # a 12-vehicle platoon spans about 20.5 s: a 30 s green whose lead arrives 10 s in cannot take it
     t = platoon_green_timing([(0.0, 30.0)], 0.0, [10.0] * 12, d_star / v_star)
     assert t.members == 11
+
+
+def test_one_plus_n_predicts_with_p1_unless_told_to_use_the_plants_p():
+    from cloud_coordinator import Coordinator
+    from cloud_coordinator.coordinator import CoordinatorOptions
+    from cloud_coordinator.platoon import PlanVehicle, PlatoonSnapshot
+
+    snap = PlatoonSnapshot(PlanVehicle("L", "CAV", -200.0, 10.0), (PlanVehicle("H", "HDV", -222.0, 10.0),))
+    params = Params()
+    assert Coordinator(params, "1+n").model_for(snap).params.p == 1.0
+    ablation = Coordinator(params, "1+n", CoordinatorOptions(one_plus_n_uses_plant_p=True))
+    assert ablation.model_for(snap).params.p == params.p == 0.9
+    assert Coordinator(params, "1+n+1").model_for(snap).params.p == params.p

@@ -179,6 +179,7 @@ _OPTION_CHECKS: dict[str, tuple[str, float, bool]] = {
     "platoon_timing": ("choice", 0, False),
     "ahead_windows": ("bool", 0, False),
     "green_start_margin_s": ("non_negative", 0, False),
+    "predict_with_plant_p": ("bool", 0, False),
 }
 
 
@@ -241,6 +242,7 @@ class PlatoonMethod(Method):
         "platoon_timing": "whole",
         "ahead_windows": False,
         "green_start_margin_s": 0.0,
+        "predict_with_plant_p": False,
     }
 
     @classmethod
@@ -265,7 +267,8 @@ class PlatoonMethod(Method):
         self.coordinator = Coordinator(params, self.coordinator_method,
                                        CoordinatorOptions(ocp=ocp, solver=SolverOptions(
                                            max_wall_time_s=budget, **({} if mi is None else {"max_iter": mi})),
-                                                          time_budget_s=budget, max_cached_solvers=mcs))
+                                                          time_budget_s=budget, max_cached_solvers=mcs,
+                                                          one_plus_n_uses_plant_p=opts["predict_with_plant_p"]))
         self.max_gap_m = (float(params.h_c_m) + GUIDANCE_MARGIN_M if opts["max_gap_m"] is None
                           else float(opts["max_gap_m"]))
         """Guidance range [m]: a vehicle farther than this behind its leader is not guided."""
