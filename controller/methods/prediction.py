@@ -15,7 +15,8 @@ import numpy as np
 from cloud_coordinator import AheadTrajectory
 from cloud_coordinator.coordinator import Plan
 
-__all__ = ["NEWELL_WAVE_TIME_S", "arrival_time", "free_vehicle_prediction", "plan_arrays", "plan_state_at"]
+__all__ = ["NEWELL_WAVE_TIME_S", "arrival_time", "free_vehicle_prediction", "green_to_use", "plan_arrays",
+           "plan_state_at"]
 
 
 def plan_arrays(plan: Plan, vehicle_id: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -116,3 +117,20 @@ def free_vehicle_prediction(t0: float, x0: float, v0: float, green_s: float, v_t
                 vn = 0.0
         x[k], v[k] = xn, vn
     return t, x, v
+
+
+def green_to_use(windows: list[tuple[float, float]], now_s: float, dist_m: float, speed_mps: float,
+                  v_target_mps: float, accel_mps2: float = 1.0) -> float:
+    """Start of the green a vehicle no plan covers will cross in [s]: the first window that is
+    still green when it arrives (accelerating at ``accel_mps2`` towards ``v_target_mps``)."""
+    v0 = min(max(speed_mps, 0.0), v_target_mps)
+    d_acc = (v_target_mps ** 2 - v0 ** 2) / (2.0 * accel_mps2)
+    if dist_m <= d_acc:
+        travel = (-v0 + math.sqrt(v0 * v0 + 2.0 * accel_mps2 * max(dist_m, 0.0))) / accel_mps2
+    else:
+        travel = (v_target_mps - v0) / accel_mps2 + (dist_m - d_acc) / v_target_mps
+    arrival = now_s + travel
+    for g, r in windows:
+        if r > arrival:
+            return max(g, now_s)
+    return max(windows[-1][0], now_s)

@@ -1,0 +1,106 @@
+"""The method options of the platoon methods (``1+n``, ``1+n+1``): defaults and checks.
+
+Their meaning: docs/methods.md. A bad value is refused at start with one line naming the option.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+from controller.errors import ConfigError
+
+__all__ = ["PLATOON_DEFAULTS", "PLATOON_TIMINGS", "check_platoon_options"]
+
+#: How the green window of a platoon is chosen (method option ``platoon_timing``):
+#: "whole" = the whole platoon crosses in it, cut where it cannot (docs/methods.md); "lead" = the
+#: lead's arrival alone decides, as in the paper (and before whole-platoon timing).
+PLATOON_TIMINGS = ("whole", "lead")
+
+
+#: Defaults of every option (``method_options`` of the run configuration).
+PLATOON_DEFAULTS: dict[str, Any] = {
+    "replan_period_s": None,
+    "replan_tolerance_m": None,
+    "replan_tolerance_mps": None,
+    "max_guided": 20,
+    "min_guided": 0,
+    "max_gap_m": None,
+    "max_cached_solvers": None,
+    "time_budget_s": 10.0,
+    "n_intervals": None,
+    "cost_scale": None,
+    "retry_period_s": 2.0,
+    "max_retries": 3,
+    "min_plan_distance_m": 30.0,
+    "missed_window_s": 2.0,
+    "ahead_gap_time_s": None,
+    "members_lead_again": True,
+    "max_iter": None,
+    "record_problems": False,
+    "exact_cav_states": True,
+    "platoon_timing": "whole",
+    "ahead_windows": False,
+    "green_start_margin_s": 0.0,
+    "predict_with_plant_p": False,
+}
+
+
+#: Method option checks of :class:`PlatoonMethod`: option -> (kind, least value, null allowed).
+#: Kinds: "positive" (a finite number > 0), "non_negative" (>= 0), "int" (an integer >= the least
+#: value) and "bool". A bool is never accepted as a number, although Python's True == 1.
+_OPTION_CHECKS: dict[str, tuple[str, float, bool]] = {
+    "replan_period_s": ("positive", 0, True),
+    "replan_tolerance_m": ("positive", 0, True),
+    "replan_tolerance_mps": ("positive", 0, True),
+    "cost_scale": ("positive", 0, True),
+    "max_gap_m": ("positive", 0, True),
+    "time_budget_s": ("positive", 0, False),
+    "retry_period_s": ("positive", 0, False),
+    "min_plan_distance_m": ("positive", 0, False),
+    "missed_window_s": ("positive", 0, False),
+    "ahead_gap_time_s": ("non_negative", 0, True),
+    "max_cached_solvers": ("int", 1, True),
+    "max_iter": ("int", 0, True),
+    "n_intervals": ("int", 2, True),
+    "max_guided": ("int", 0, False),
+    "min_guided": ("int", 0, False),
+    "max_retries": ("int", 0, False),
+    "record_problems": ("bool", 0, False),
+    "members_lead_again": ("bool", 0, False),
+    "exact_cav_states": ("bool", 0, False),
+    "platoon_timing": ("choice", 0, False),
+    "ahead_windows": ("bool", 0, False),
+    "green_start_margin_s": ("non_negative", 0, False),
+    "predict_with_plant_p": ("bool", 0, False),
+}
+
+
+def check_platoon_options(method: str, opts: Mapping[str, Any]) -> None:
+    """Raise :class:`ConfigError` naming the method and the option for the first bad value."""
+    for key, (kind, least, nullable) in _OPTION_CHECKS.items():
+        val = opts[key]
+        if val is None and nullable:
+            continue
+        is_number = isinstance(val, (int, float)) and not isinstance(val, bool)
+        if kind == "bool":
+            ok, want = isinstance(val, bool), "true or false"
+        elif kind == "choice":
+            ok, want = val in PLATOON_TIMINGS, " or ".join(repr(c) for c in PLATOON_TIMINGS)
+        elif kind == "int":
+            ok, want = isinstance(val, int) and not isinstance(val, bool) and val >= least, \
+                f"an integer >= {least:g}"
+        elif kind == "positive":
+            ok, want = is_number and math.isfinite(val) and val > least, "a number > 0"
+        else:
+            ok, want = is_number and math.isfinite(val) and val >= least, "a number >= 0"
+        if not ok:
+            raise ConfigError(f"method {method!r}: option {key!r} must be {want}"
+                              f"{' or null' if nullable else ''}, got {val!r}")
+    if opts["min_guided"] > opts["max_guided"]:
+        raise ConfigError(f"method {method!r}: option 'min_guided' ({opts['min_guided']}) must not "
+                          f"exceed 'max_guided' ({opts['max_guided']})")
+    for key in ("replan_tolerance_m", "replan_tolerance_mps"):
+        if opts[key] is not None and opts["replan_period_s"] is None:
+            raise ConfigError(f"method {method!r}: option {key!r} needs 'replan_period_s' (the "
+                              "period of the deviation check)")
