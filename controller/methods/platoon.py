@@ -109,7 +109,7 @@ class PlatoonRecord:
         """The last member crossed before the green it was planned for ended (None: not yet)."""
         if self.tail_cross_s is None or not math.isfinite(self.tail_deadline_s):
             return None
-        return self.tail_cross_s <= self.tail_deadline_s + END_MARGIN_S + 1e-6
+        return self.tail_cross_s <= self.tail_deadline_s + 1e-6
 
 
 @dataclass
@@ -128,9 +128,6 @@ class _Active:
     """The members of the platoon snapshot the plan was made for (lead first)."""
 
 
-#: The last member of a platoon must cross this long before its green ends [s] (whole-platoon timing;
-#: 0: at the yellow's onset a vehicle that close cannot stop comfortably, and SUMO lets it pass).
-END_MARGIN_S = 0.0
 
 class PlatoonMethod(Method):
     """Base of the ``1+n+1`` and ``1+n`` closed-loop methods (docs/methods.md)."""
@@ -173,6 +170,10 @@ class PlatoonMethod(Method):
         """Equilibrium headway time d*/v* [s]: members of a platoon cross this far apart."""
         gap_time = opts["ahead_gap_time_s"]
         self.ahead_gap_time_s = self.headway_time_s if gap_time is None else float(gap_time)
+        self.yellow_pass_s = self.coordinator.v_star / (2.0 * abs(float(params.a_min_mps2)))
+        """A member may still cross this long after its green ends [s]: at v* it is within its
+        comfortable stopping distance v*^2 / 2b of the line at the yellow's onset, so SUMO lets it
+        pass (0.98 s with Table 1)."""
         self.start_margin_s = float(opts["green_start_margin_s"])
         """The lead reaches the line no sooner than this after its green starts [s]."""
         self._tails: dict[str, PlatoonRecord] = {}
@@ -236,7 +237,8 @@ class PlatoonMethod(Method):
             green = snap.time_s
         elif self.opts["ahead_windows"]:
             green = green_to_use(list(info.windows), snap.time_s, float(vehicle.dist_to_stop_m),
-                                  float(vehicle.speed_mps), self.coordinator.v_star)
+                                  float(vehicle.speed_mps), self.coordinator.v_star,
+                                  float(self.params.a_max_mps2), self.yellow_pass_s)
         else:
             green = info.windows[0][0]
         spacing = (leader_length_m or 0.0) + float(vehicle.min_gap_m)
@@ -313,7 +315,7 @@ class PlatoonMethod(Method):
             for k, v in enumerate(members) if k > 0]
         timing = platoon_green_timing(windows, now, earliest_s, self.headway_time_s,
                                       self.start_margin_s if whole else 0.0,
-                                      END_MARGIN_S if whole else 0.0)
+                                      -self.yellow_pass_s if whole else 0.0)
         if timing is None:              # no window reachable: aim at the last one, late
             g, r = windows[-1]
             g, r, carried, deadline = max(g, earliest), max(r, earliest + 1.0), len(members), math.nan

@@ -120,9 +120,10 @@ def free_vehicle_prediction(t0: float, x0: float, v0: float, green_s: float, v_t
 
 
 def green_to_use(windows: list[tuple[float, float]], now_s: float, dist_m: float, speed_mps: float,
-                  v_target_mps: float, accel_mps2: float = 1.0) -> float:
+                 v_target_mps: float, accel_mps2: float = 1.0, yellow_pass_s: float = 0.0) -> float:
     """Start of the green a vehicle no plan covers will cross in [s]: the first window that is
-    still green when it arrives (accelerating at ``accel_mps2`` towards ``v_target_mps``)."""
+    still green (or less than ``yellow_pass_s`` into its yellow) when it arrives, accelerating at
+    ``accel_mps2`` towards ``v_target_mps``."""
     v0 = min(max(speed_mps, 0.0), v_target_mps)
     d_acc = (v_target_mps ** 2 - v0 ** 2) / (2.0 * accel_mps2)
     if dist_m <= d_acc:
@@ -131,6 +132,6 @@ def green_to_use(windows: list[tuple[float, float]], now_s: float, dist_m: float
         travel = (v_target_mps - v0) / accel_mps2 + (dist_m - d_acc) / v_target_mps
     arrival = now_s + travel
     for g, r in windows:
-        if r > arrival:
+        if r + yellow_pass_s > arrival:
             return max(g, now_s)
     return max(windows[-1][0], now_s)
