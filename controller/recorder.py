@@ -8,7 +8,13 @@ Per vehicle (a :class:`VehicleRecord`):
   (OZ/CZ lanes of the controlled junction);
 - mean CZ headway: mean front-bumper headway to the leader over CZ steps that have a leader in range;
 - Akcelik fuel in the CZ [mL]: rectangle rule of eq. 11-12 (``cloud_coordinator.models.akcelik_fuel_rate``
-  with Table 1 parameters) over CZ steps, with SUMO's speed and acceleration.
+  with Table 1 parameters) over CZ steps, with SUMO's speed and acceleration;
+- Akcelik fuel over the span [mL]: the same sum from CZ entry to the first step at which the vehicle is
+  ``Snapshot.exit_span_m`` (:data:`controller.snapshot.FUEL_EXIT_DISTANCE_M`, 200 m) past the stop line
+  (its CZ steps, then the steps after its stop-line crossing, from :attr:`Snapshot.span`), and the time
+  that took. So every method is charged for the same distance, including the re-acceleration after the
+  line. NaN when the vehicle did not drive the whole span: its route ended before, it was still on the
+  span at the end of the run, or it went unobserved for a step (e.g. a teleport).
 
 Green phases: for each approach lane the intervals where one of its signal links shows ``G``/``g``; a
 vehicle crossing the stop line counts for the latest green interval of its approach (a crossing on yellow
@@ -28,7 +34,7 @@ from cloud_coordinator.models import akcelik_fuel_rate
 from cloud_coordinator.params import Params
 
 from controller.signal import GREEN_STATES
-from controller.snapshot import CZ, Snapshot
+from controller.snapshot import CZ, Snapshot, SpanSample
 
 __all__ = ["VehicleRecord", "Recorder"]
 
@@ -51,10 +57,31 @@ class VehicleRecord:
     cz_steps: int = 0
     in_cz: bool = False
     arrived_s: float = math.nan
+    fuel_post_ml: float = 0.0
+    """Akcelik fuel [mL] of the span steps after the stop-line crossing."""
+    span_open: bool = False
+    """Crossed the stop line after a CZ entry and not yet ``exit_span_m`` past it."""
+    span_last_s: float = math.nan
+    """Time of the last step counted in the span [s]."""
+    span_end_s: float = math.nan
+    """First step at or beyond ``exit_span_m`` past the stop line [s]; NaN while not reached."""
 
     @property
     def cz_travel_time_s(self) -> float:
         return self.cz_exit_s - self.cz_entry_s
+
+    @property
+    def span_travel_time_s(self) -> float:
+        """Time from CZ entry to ``exit_span_m`` past the stop line [s]; NaN if the span was not driven."""
+        return self.span_end_s - self.cz_entry_s
+
+    @property
+    def fuel_span_ml(self) -> float:
+        """Akcelik fuel from CZ entry to ``exit_span_m`` past the stop line [mL]; NaN if not driven
+        (after :meth:`Recorder.flush`)."""
+        if math.isnan(self.span_end_s) or not self.cz_steps:
+            return math.nan
+        return self.fuel_cz_ml + self.fuel_post_ml
 
     @property
     def mean_headway_cz_m(self) -> float:
@@ -83,6 +110,12 @@ class Recorder:
         self._fuel_v: list[float] = []
         self._fuel_a: list[float] = []
         self._fuel_dt: list[float] = []
+        self._post_recs: list[VehicleRecord] = []
+        self._post_v: list[float] = []
+        self._post_a: list[float] = []
+        self._post_dt: list[float] = []
+        #: how far past the stop line the span reaches [m] (the snapshots' ``exit_span_m``; 0: no span)
+        self.exit_span_m = 0.0
         self.steps = 0
 
     def _update_green(self, state: str, time_s: float) -> None:
@@ -144,12 +177,18 @@ class Recorder:
                 if v is None and vid not in snapshot.arrived:
                     continue                  # e.g. teleporting: not a stop-line crossing
                 rec.cz_exit_s = t
+                if v is not None and snapshot.exit_span_m > 0 and not math.isnan(rec.cz_entry_s):
+                    rec.span_open = True
+                    rec.span_last_s = t - dt
                 counts = self.green_counts.get(rec.approach)
                 if counts:
                     counts[-1] += 1
                 else:
                     self.crossings_before_first_green += 1
         self._in_cz = set(now_cz)
+        if snapshot.span:
+            self._update_span(snapshot.span, snapshot.exit_span_m, t, dt)
+        self.exit_span_m = snapshot.exit_span_m
         for v in vehicles.values():
             if v.speed_mps < idle_v and v.dist_to_stop_m > 0:
                 rec = records.get(v.id)
@@ -157,25 +196,52 @@ class Recorder:
                     rec = records[v.id] = VehicleRecord(v.id, v.kind, v.type_id, t)
                 rec.idle_s += dt
         self._fuel_dt.extend([dt] * (len(cz_recs) - len(self._fuel_dt)))
-        if len(cz_recs) >= self.FUEL_BATCH:
+        if len(cz_recs) >= self.FUEL_BATCH or len(self._post_recs) >= self.FUEL_BATCH:
             self.flush()
         for vid in snapshot.arrived:
             rec = records.get(vid)
             if rec is not None:
                 rec.arrived_s = t
+                rec.span_open = False         # the route ended before the span did: span NaN
+
+    def _update_span(self, span: Mapping[str, SpanSample], span_m: float, t: float, dt: float) -> None:
+        """Buffer the span samples of vehicles past the stop line; close spans that reach ``span_m``."""
+        records = self.records
+        gap = 1.5 * dt
+        for vid, s in span.items():
+            rec = records.get(vid)
+            if rec is None or not rec.span_open:
+                continue
+            if t - rec.span_last_s > gap:     # a step unobserved (teleport?): the sum would miss it
+                rec.span_open = False
+                continue
+            if s.past_line_m >= span_m:
+                rec.span_end_s = t
+                rec.span_open = False
+                continue
+            rec.span_last_s = t
+            self._post_recs.append(rec)
+            self._post_v.append(s.speed_mps)
+            self._post_a.append(s.accel_mps2)
+            self._post_dt.append(dt)
 
     def flush(self) -> None:
         """Evaluate the buffered Akcelik fuel samples (done in batches: one numpy call per batch).
 
-        Call before reading ``fuel_cz_ml`` / ``cz_steps`` mid-run; the plug-in calls it at the end.
+        Call before reading ``fuel_cz_ml`` / ``cz_steps`` / ``fuel_span_ml`` mid-run; the plug-in calls it
+        at the end.
         """
-        if not self._fuel_recs:
-            return
-        rates = akcelik_fuel_rate(np.array(self._fuel_v), np.array(self._fuel_a), self.params)
-        for rec, rate, dt in zip(self._fuel_recs, np.asarray(rates, float).tolist(), self._fuel_dt):
-            rec.fuel_cz_ml += rate * dt
-            rec.cz_steps += 1
-        self._fuel_recs, self._fuel_v, self._fuel_a, self._fuel_dt = [], [], [], []
+        if self._fuel_recs:
+            rates = akcelik_fuel_rate(np.array(self._fuel_v), np.array(self._fuel_a), self.params)
+            for rec, rate, dt in zip(self._fuel_recs, np.asarray(rates, float).tolist(), self._fuel_dt):
+                rec.fuel_cz_ml += rate * dt
+                rec.cz_steps += 1
+            self._fuel_recs, self._fuel_v, self._fuel_a, self._fuel_dt = [], [], [], []
+        if self._post_recs:
+            rates = akcelik_fuel_rate(np.array(self._post_v), np.array(self._post_a), self.params)
+            for rec, rate, dt in zip(self._post_recs, np.asarray(rates, float).tolist(), self._post_dt):
+                rec.fuel_post_ml += rate * dt
+            self._post_recs, self._post_v, self._post_a, self._post_dt = [], [], [], []
 
     def green_summary(self) -> dict[str, Any]:
         """Vehicles passed per green phase: max, mean over greens with >= 1 vehicle, mean over all."""

@@ -5,6 +5,11 @@ it, the zone detectors, the controlled traffic light) and turns their results in
 BLOV driver and the recorder read the snapshot, never the simulator, so a step costs one batch of
 subscription reads.
 
+Past the stop line the reader keeps a vehicle subscribed until it has driven
+:data:`FUEL_EXIT_DISTANCE_M` beyond the line (its odometer ``VAR_DISTANCE``), so the recorder can sum
+fuel over the same distance for every method; those vehicles are in :attr:`Snapshot.span` only, not in
+:attr:`Snapshot.vehicles`, so no method or BLOV sees them.
+
 Headways are BLOV headways: front-bumper position differences (vehicle length included), rebuilt from
 SUMO's leader/follower gaps with :func:`controller.blov.headway_from_leader_gap` and
 :func:`controller.blov.headway_from_follower_gap`; ``inf`` when there is no neighbour within
@@ -17,7 +22,7 @@ import json
 import logging
 import math
 import types
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping, NamedTuple
 
@@ -25,8 +30,8 @@ import traci.constants as tc
 
 from controller.errors import InputError
 
-__all__ = ["CAV", "HDV", "OZ", "CZ", "MZ", "KIND_PARAM", "SnapshotVehicle", "Snapshot", "ZoneSpec",
-           "ZoneLayout", "SnapshotReader", "kind_of_type"]
+__all__ = ["CAV", "HDV", "OZ", "CZ", "MZ", "KIND_PARAM", "FUEL_EXIT_DISTANCE_M", "SnapshotVehicle", "SpanSample",
+           "Snapshot", "ZoneSpec", "ZoneLayout", "SnapshotReader", "kind_of_type"]
 
 log = logging.getLogger(__name__)
 
@@ -37,9 +42,17 @@ KIND_PARAM = "mixedPlatoon.kind"
 OZ = "OZ"
 CZ = "CZ"
 MZ = "MZ"
+#: Distance past the stop line [m] up to which a vehicle stays observed for the fuel span (the recorder's
+#: ``fuel_akcelik_span_ml``: Akcelik fuel from CZ entry to this far past the line). 200 m: on the bundled
+#: intersection every method's vehicles are back near v* (13.9 m/s) by then after a stop at the line
+#: (about 100 m to regain speed at 1 m/s^2); 0 switches the span off.
+FUEL_EXIT_DISTANCE_M = 200.0
 
 _VEHICLE_VARS = (tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_LANE_ID, tc.VAR_LANEPOSITION,
                  tc.VAR_LEADER, tc.VAR_FOLLOWER)
+_SPAN_VARS = _VEHICLE_VARS + (tc.VAR_DISTANCE,)
+#: what a vehicle observed for the fuel span only is subscribed to (no leader/follower search)
+_SPAN_ONLY_VARS = (tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_DISTANCE)
 _SIM_VARS = (tc.VAR_DEPARTED_VEHICLES_IDS, tc.VAR_ARRIVED_VEHICLES_IDS, tc.VAR_TIME)
 
 
@@ -74,6 +87,17 @@ class SnapshotVehicle(NamedTuple):
     type_id: str
 
 
+class SpanSample(NamedTuple):
+    """A vehicle past the stop line, for the recorder's fuel span (SI units)."""
+
+    id: str
+    speed_mps: float
+    accel_mps2: float
+    """SUMO's acceleration of the last step [m/s^2]."""
+    past_line_m: float
+    """Distance driven since the front bumper crossed the stop line [m] (SUMO's odometer)."""
+
+
 @dataclass(frozen=True, slots=True)
 class Snapshot:
     """Everything a controller may read about one step."""
@@ -88,6 +112,12 @@ class Snapshot:
     """Red-yellow-green state string of the controlled traffic light."""
     zone_members: Mapping[tuple[str, str], tuple[str, ...]]
     """(zone, approach lane) -> vehicle ids in that detector, as SUMO lists them."""
+    span: Mapping[str, SpanSample] = field(default_factory=dict)
+    """Vehicles past the stop line, up to the first step at or beyond ``exit_span_m`` from it: those in
+    the junction and on their last appearance in :attr:`vehicles` (zone ``""``) and, after it, those
+    the reader keeps observing on the exit lanes (in this mapping only)."""
+    exit_span_m: float = 0.0
+    """How far past the stop line vehicles are observed [m] (:data:`FUEL_EXIT_DISTANCE_M`); 0: no span."""
 
     def in_zone(self, zone: str) -> list[SnapshotVehicle]:
         """Vehicles whose zone is ``zone`` (``OZ``, ``CZ``, ``MZ``)."""
@@ -233,13 +263,23 @@ class _TypeInfo(NamedTuple):
 class SnapshotReader:
     """Subscribes to what the controller needs and reads it once per step.
 
-    ``sim`` is the ``libsumo`` module, the ``traci`` module or a traci connection.
+    ``sim`` is the ``libsumo`` module, the ``traci`` module or a traci connection. ``exit_span_m``: how
+    far past the stop line [m] a vehicle stays subscribed for :attr:`Snapshot.span` (0: not at all).
     """
 
-    def __init__(self, sim: Any, layout: ZoneLayout, neighbour_range_m: float = 150.0) -> None:
+    def __init__(self, sim: Any, layout: ZoneLayout, neighbour_range_m: float = 150.0,
+                 exit_span_m: float = FUEL_EXIT_DISTANCE_M) -> None:
         self.sim = sim
         self.layout = layout
         self.range_m = float(neighbour_range_m)
+        self.exit_span_m = float(exit_span_m)
+        if not (math.isfinite(self.exit_span_m) and self.exit_span_m >= 0):
+            raise InputError(f"SnapshotReader: exit_span_m must be a finite number >= 0 [m], got {exit_span_m!r}")
+        self._vars = _SPAN_VARS if self.exit_span_m > 0 else _VEHICLE_VARS
+        #: vehicle -> its odometer [m] at the stop line, predicted on every step on an approach lane
+        self._line_odo: dict[str, float] = {}
+        #: vehicles kept subscribed past their last appearance in ``vehicles``, for the span only
+        self._span_only: set[str] = set()
         if _is_libsumo(sim):
             self._sub_params: dict[int, Any] = {tc.VAR_LEADER: self.range_m, tc.VAR_FOLLOWER: self.range_m}
         else:
@@ -311,7 +351,7 @@ class SnapshotReader:
 
     def _subscribe_vehicle(self, vid: str) -> None:
         self._vehicle_info(vid)
-        self.sim.vehicle.subscribe(vid, _VEHICLE_VARS, parameters=self._sub_params)
+        self.sim.vehicle.subscribe(vid, self._vars, parameters=self._sub_params)
         self._subscribed.add(vid)
 
     def kind(self, vid: str) -> str:
@@ -329,8 +369,10 @@ class SnapshotReader:
 
         The snapshot holds the observed vehicles: those in an OZ or CZ detector of the controlled
         junction and those inside the junction (MZ) after leaving a CZ. A vehicle is subscribed when a
-        zone detector first lists it and unsubscribed once it has left the zones and the junction, so
-        the cost of a step grows with the traffic near the junction, not with the network.
+        zone detector first lists it and unsubscribed once it has left the zones and the junction, or,
+        if it crossed the stop line, once it is ``exit_span_m`` past it (in between it is in
+        :attr:`Snapshot.span` only), so the cost of a step grows with the traffic near the junction,
+        not with the network.
         """
         if not self._started:
             self.start()
@@ -341,10 +383,14 @@ class SnapshotReader:
         time_s = float(sres.get(tc.VAR_TIME, sim.simulation.getTime()))
         subscribed = self._subscribed
         infos = self._veh_type
+        line_odo = self._line_odo
+        span_only = self._span_only
         for vid in arrived:
             subscribed.discard(vid)
             infos.pop(vid, None)
             self._veh_type_id.pop(vid, None)
+            line_odo.pop(vid, None)
+            span_only.discard(vid)
         dres = sim.lanearea.getAllSubscriptionResults()
         tres = sim.trafficlight.getSubscriptionResults(self.layout.tls_id)
         tls_state = tres.get(tc.TL_RED_YELLOW_GREEN_STATE, "") if tres else ""
@@ -366,6 +412,9 @@ class SnapshotReader:
         for vid in zone_of:
             if vid not in subscribed:
                 self._subscribe_vehicle(vid)
+            elif vid in span_only:        # back in a zone within the span (a loop route): observed as usual
+                span_only.discard(vid)
+                self._subscribe_vehicle(vid)
         vres = sim.vehicle.getAllSubscriptionResults()
 
         type_ids = self._veh_type_id
@@ -379,11 +428,23 @@ class SnapshotReader:
         k_speed, k_acc = tc.VAR_SPEED, tc.VAR_ACCELERATION
         vehicles: dict[str, SnapshotVehicle] = {}
         drop: list[str] = []
+        span_m = self.exit_span_m
+        span: dict[str, SpanSample] = {}
+        k_odo = tc.VAR_DISTANCE
         make = tuple.__new__
         vs_cls = SnapshotVehicle
         no_zone = ("", "")
+        narrow: list[str] = []
         for vid, r in vres.items():
             if vid not in subscribed:
+                continue
+            if vid in span_only:            # observed for the span only: not in ``vehicles``
+                at_line = line_odo.get(vid)
+                past = r[k_odo] - at_line if at_line is not None else nan
+                if past >= 0:
+                    span[vid] = SpanSample(vid, r[k_speed], r[k_acc], past)
+                if not past < span_m:       # reached the span's end (or lost track): done
+                    drop.append(vid)
                 continue
             lane = r[k_lane]
             pos = r[k_pos]
@@ -396,7 +457,22 @@ class SnapshotReader:
                 zone = MZ
             else:
                 dist = nan
-            if not zone:
+            keep = False
+            if span_m > 0:
+                odo = r[k_odo]
+                if rest is not None:
+                    line_odo[vid] = odo + dist      # before the line: where the odometer will cross it
+                else:
+                    at_line = line_odo.get(vid)
+                    past = odo - at_line if at_line is not None else nan
+                    if zone == MZ and past < 0:
+                        past = 0.0                  # in the junction, so past the line (lane-change rounding)
+                    if past >= 0:                   # NaN (never before the line) is not >= 0
+                        span[vid] = SpanSample(vid, r[k_speed], r[k_acc], past)
+                    if not zone and 0 <= past < span_m:
+                        keep = True                 # last appearance in ``vehicles``; keep observing
+                        narrow.append(vid)
+            if not zone and not keep:
                 drop.append(vid)     # last appearance, with zone "": it left the observed area
             info = infos[vid]
             lead = r[k_lead]
@@ -423,5 +499,10 @@ class SnapshotReader:
         for vid in drop:
             sim.vehicle.unsubscribe(vid)
             subscribed.discard(vid)
+            line_odo.pop(vid, None)
+            span_only.discard(vid)
+        for vid in narrow:
+            sim.vehicle.subscribe(vid, _SPAN_ONLY_VARS)
+            span_only.add(vid)
         return Snapshot(time_s, self.step_length_s, vehicles, departed, arrived,
-                        self.layout.tls_id, tls_state, members)
+                        self.layout.tls_id, tls_state, members, span, span_m)

@@ -28,7 +28,8 @@ from controller.runs.paths import resolve_recorded
 __all__ = ["VEHICLE_COLUMNS", "TEXT_VEHICLE_COLUMNS", "NUMERIC_VEHICLE_COLUMNS", "REQUIRED_VEHICLE_COLUMNS",
            "parse_statistics", "parse_tripinfo", "vehicle_rows", "write_vehicles_csv", "aggregate",
            "package_versions", "RunFolderError", "read_vehicles_csv", "Run", "load_run", "discover_run_folders",
-           "check_metrics_types", "METRICS_FIELD_TYPES", "is_number", "is_count", "wrong_type_message"]
+           "check_metrics_types", "METRICS_FIELD_TYPES", "is_number", "is_count", "wrong_type_message",
+           "hbefa_g_per_km"]
 
 log = logging.getLogger(__name__)
 
@@ -37,7 +38,7 @@ VEHICLE_COLUMNS = (
     "id", "kind", "type", "approach", "approach_edge", "depart_s", "arrival_s", "completed",
     "cz_entry_s", "cz_exit_s", "cz_travel_time_s", "idle_time_s", "mean_headway_cz_m",
     "fuel_akcelik_cz_ml", "fuel_sumo_mg", "route_length_m", "time_loss_s",
-    "commanded_steps", "overridden_steps",
+    "commanded_steps", "overridden_steps", "fuel_akcelik_span_ml", "span_travel_time_s",
 )
 #: vehicles.csv columns read back as text; every other column of :data:`VEHICLE_COLUMNS` is a number
 TEXT_VEHICLE_COLUMNS = ("id", "kind", "type", "approach", "approach_edge")
@@ -160,6 +161,8 @@ def vehicle_rows(recorder: Recorder, tripinfo: Mapping[str, Mapping[str, Any]],
             "time_loss_s": trip.get("time_loss_s", math.nan),
             "commanded_steps": int(commanded_steps.get(vid, 0)),
             "overridden_steps": int(overridden_steps.get(vid, 0)),
+            "fuel_akcelik_span_ml": rec.fuel_span_ml if rec else math.nan,
+            "span_travel_time_s": rec.span_travel_time_s if rec else math.nan,
         })
     return rows
 
@@ -194,6 +197,7 @@ def _r(x: float) -> float:
 
 def _group_metrics(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     passed = [r for r in rows if not math.isnan(r["cz_exit_s"]) and not math.isnan(r["cz_entry_s"])]
+    spanned = [r for r in passed if not math.isnan(r["fuel_akcelik_span_ml"])]
     return {
         "vehicles": len(rows),
         "completed": sum(r["completed"] for r in rows),
@@ -203,7 +207,22 @@ def _group_metrics(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "mean_headway_cz_m": _stats([r["mean_headway_cz_m"] for r in passed]),
         "fuel_akcelik_cz_ml": _stats([r["fuel_akcelik_cz_ml"] for r in passed]),
         "fuel_sumo_mg": _stats([r["fuel_sumo_mg"] for r in rows if r["completed"]]),
+        "fuel_akcelik_span_ml": _stats([r["fuel_akcelik_span_ml"] for r in spanned]),
+        "span_travel_time_s": _stats([r["span_travel_time_s"] for r in spanned]),
+        "fuel_sumo_g_per_km": hbefa_g_per_km(rows),
     }
+
+
+def hbefa_g_per_km(rows: Iterable[Mapping[str, Any]]) -> float | None:
+    """SUMO's HBEFA fuel per distance over completed trips [g/km]: sum of ``fuel_sumo_mg`` over the sum
+    of ``route_length_m`` (mg/m = g/km); None without a completed trip that has both."""
+    fuel = dist = 0.0
+    for r in rows:
+        f, d = r.get("fuel_sumo_mg", math.nan), r.get("route_length_m", math.nan)
+        if r["completed"] and is_number(f) and is_number(d) and d > 0:
+            fuel += f
+            dist += d
+    return _r(fuel / dist) if dist > 0 else None
 
 
 def aggregate(rows: Sequence[Mapping[str, Any]], recorder: Recorder) -> dict[str, Any]:
@@ -225,6 +244,7 @@ def aggregate(rows: Sequence[Mapping[str, Any]], recorder: Recorder) -> dict[str
     out["by_approach"] = by_approach
     green = recorder.green_summary()
     out["green"] = {k: (_r(v) if isinstance(v, float) else v) for k, v in green.items()}
+    out["fuel_exit_distance_m"] = recorder.exit_span_m
     return out
 
 
