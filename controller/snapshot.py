@@ -143,7 +143,12 @@ def kind_of_type(type_id: str, kind_param: str) -> str:
 
 @dataclass(frozen=True)
 class ZoneSpec:
-    """OZ/CZ of one incoming lane of the controlled junction (docs/CONTRACTS.md)."""
+    """OZ/CZ of one incoming lane of the controlled junction (docs/CONTRACTS.md).
+
+    ``cz_length_m`` is the CZ the lane got (None: not given by the zones file), ``cz_truncated`` whether
+    it is shorter than asked for; an uncontrolled lane (``ZoneLayout.uncontrolled``) has no detectors
+    (``cz_detector`` is ``""``).
+    """
 
     lane: str
     approach_edge: str
@@ -151,24 +156,56 @@ class ZoneSpec:
     cz_detector: str
     oz_lanes: tuple[str, ...]
     cz_lanes: tuple[str, ...]
+    cz_length_m: float | None = None
+    cz_truncated: bool = False
 
 
 @dataclass(frozen=True)
 class ZoneLayout:
-    """The zones of one traffic light."""
+    """The zones of one traffic light.
+
+    ``zones`` are the controlled approach lanes (their detectors are read every step); ``uncontrolled``
+    the incoming lanes too short to plan on (zones file ``controlled: false``): they have no detectors,
+    so no method, BLOV or recorder sees a vehicle there, and SUMO drives it.
+    """
 
     tls_id: str
     zones: tuple[ZoneSpec, ...]
     cz_length_m: float = 300.0
     oz_length_m: float = 500.0
     source: str = ""
+    uncontrolled: tuple[ZoneSpec, ...] = ()
+    min_cz_length_m: float | None = None
+    """The shortest CZ that is controlled (zones file ``min_cz_length_m``), None if not given."""
 
     @classmethod
     def from_zoneset(cls, zoneset: Any, source: str = "") -> "ZoneLayout":
         """From a ``sumo_scenarios.zones.ZoneSet`` (or anything with the same attributes)."""
-        zones = tuple(ZoneSpec(z.lane, z.approach_edge, z.oz_detector, z.cz_detector,
-                               tuple(z.oz_lanes), tuple(z.cz_lanes)) for z in zoneset.zones)
-        return cls(zoneset.tls_id, zones, float(zoneset.cz_length_m), float(zoneset.oz_length_m), source)
+        controlled: list[ZoneSpec] = []
+        uncontrolled: list[ZoneSpec] = []
+        for z in zoneset.zones:
+            is_controlled = bool(getattr(z, "controlled", True))
+            spec = ZoneSpec(z.lane, z.approach_edge, z.oz_detector if is_controlled else None,
+                            (z.cz_detector or "") if is_controlled else "", tuple(z.oz_lanes),
+                            tuple(z.cz_lanes), _length_or_none(getattr(z, "cz_length_m", None)),
+                            bool(getattr(z, "cz_truncated", False)))
+            (controlled if is_controlled else uncontrolled).append(spec)
+        return cls(zoneset.tls_id, tuple(controlled), float(zoneset.cz_length_m), float(zoneset.oz_length_m),
+                   source, tuple(uncontrolled), _length_or_none(getattr(zoneset, "min_cz_length_m", None)))
+
+    def summary(self) -> dict[str, Any]:
+        """The ``zones`` section of metrics.json: requested lengths, truncated and uncontrolled lanes."""
+        return {
+            "tls_id": self.tls_id,
+            "cz_length_m": self.cz_length_m,
+            "oz_length_m": self.oz_length_m,
+            "min_cz_length_m": self.min_cz_length_m,
+            "controlled": [z.lane for z in self.zones],
+            "cz_truncated": [{"lane": z.lane, "approach_edge": z.approach_edge, "cz_length_m": z.cz_length_m}
+                             for z in self.zones if z.cz_truncated],
+            "uncontrolled": [{"lane": z.lane, "approach_edge": z.approach_edge, "cz_length_m": z.cz_length_m}
+                             for z in self.uncontrolled],
+        }
 
     @classmethod
     def from_json(cls, path: str | Path) -> "ZoneLayout":
@@ -191,10 +228,32 @@ class ZoneLayout:
             if not _is_length(value):
                 raise InputError(f"{path}: field {name!r} must be a finite number >= 0, got {_shown(value)}")
             lengths.append(float(value))
+        min_cz = data.get("min_cz_length_m")
+        if min_cz is not None and not _is_length(min_cz):
+            raise InputError(f"{path}: field 'min_cz_length_m' must be a finite number >= 0 or null, "
+                             f"got {_shown(min_cz)}")
         zones = []
+        uncontrolled = []
         for k, z in enumerate(raw_zones):
             where = f"zones[{k}]"
             lane = _zones_field(path, z, "lane", _is_id, "must be a non-empty string", where)
+            controlled = z.get("controlled", True)
+            if not isinstance(controlled, bool):
+                raise InputError(f"{path}: field '{where}.controlled' must be true or false, "
+                                 f"got {_shown(controlled)}")
+            cz_length = z.get("cz_length_m")
+            if cz_length is not None and not _is_length(cz_length):
+                raise InputError(f"{path}: field '{where}.cz_length_m' must be a finite number >= 0, "
+                                 f"got {_shown(cz_length)}")
+            # older zones files lack the flag: a CZ shorter than the requested one is truncated
+            cz_truncated = z.get("cz_truncated", cz_length is not None and cz_length < lengths[0] - 1e-6)
+            if not isinstance(cz_truncated, bool):
+                raise InputError(f"{path}: field '{where}.cz_truncated' must be true or false, "
+                                 f"got {_shown(cz_truncated)}")
+            if not controlled:      # too short to plan on: no detectors, left to SUMO
+                uncontrolled.append(ZoneSpec(lane, str(z.get("approach_edge") or ""), None, "", (), (),
+                                             _length_or_none(cz_length), bool(cz_truncated)))
+                continue
             cz_detector = _zones_field(path, z, "cz_detector", _is_id, "must be a non-empty string", where)
             approach_edge = z.get("approach_edge") or ""
             if not isinstance(approach_edge, str):
@@ -213,8 +272,9 @@ class ZoneLayout:
                 lane_lists.append(tuple(value or ()))
             oz_lanes, cz_lanes = lane_lists
             zones.append(ZoneSpec(lane, approach_edge, oz_detector, cz_detector, oz_lanes,
-                                  cz_lanes or (lane,)))
-        return cls(tls_id, tuple(zones), lengths[0], lengths[1], str(path))
+                                  cz_lanes or (lane,), _length_or_none(cz_length), cz_truncated))
+        return cls(tls_id, tuple(zones), lengths[0], lengths[1], str(path), tuple(uncontrolled),
+                   _length_or_none(min_cz))
 
     def detectors(self) -> Iterable[tuple[str, str, str]]:
         """(detector id, zone, approach lane) for every detector."""
@@ -222,6 +282,10 @@ class ZoneLayout:
             if z.oz_detector:
                 yield z.oz_detector, OZ, z.lane
             yield z.cz_detector, CZ, z.lane
+
+
+def _length_or_none(value: Any) -> float | None:
+    return float(value) if _is_length(value) else None
 
 
 def _is_id(value: Any) -> bool:

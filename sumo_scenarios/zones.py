@@ -9,6 +9,13 @@ loop; a zone that cannot get its full length is truncated (``truncated: true``) 
 OZ with no room left at all has no detector (``oz_detector`` is ``null``). The merge zone (MZ) is the
 junction itself.
 
+An approach shorter than the CZ (a user's network with short edges) gets a *truncated CZ*: the whole
+approach back to where the walk stops (``cz_truncated: true``, ``cz_requested_m`` the length asked for,
+``cz_length_m`` the length it got). An approach whose CZ would be shorter than :data:`MIN_CZ_LENGTH_M`
+(or than the requested CZ, if that is shorter) is too short to plan on: it is *uncontrolled*
+(``controlled: false``), gets no detectors (``oz_detector`` and ``cz_detector`` are ``null``) and is
+left to SUMO. Both cases are logged as warnings.
+
 Lengths are measured along the normal lanes (internal junction lanes between approach edges are not
 counted). Beside each ``X.zones.add.xml`` sits ``X.zones.json`` (see docs/CONTRACTS.md).
 """
@@ -37,6 +44,7 @@ __all__ = [
     "read_net",
     "DEFAULT_CZ_LENGTH_M",
     "DEFAULT_OZ_LENGTH_M",
+    "MIN_CZ_LENGTH_M",
 ]
 
 log = logging.getLogger(__name__)
@@ -45,6 +53,11 @@ DEFAULT_CZ_LENGTH_M = 300.0
 DEFAULT_OZ_LENGTH_M = 500.0
 #: an OZ shorter than this gets no detector
 MIN_ZONE_LENGTH_M = 0.1
+#: a CZ shorter than this (or than the requested CZ, if that is shorter) is not controlled: the platoon
+#: methods plan nothing within ``min_plan_distance_m`` (30 m) of the stop line, so a 50 m CZ leaves a lead
+#: CAV at least 20 m (about 1.5 s at v* = 50 km/h) to be found and planned for; anything shorter is left
+#: to SUMO (no detectors, ``controlled: false``)
+MIN_CZ_LENGTH_M = 50.0
 #: E2 detectors write their (unused) aggregated output to the null device every period
 DETECTOR_PERIOD_S = 86400.0
 
@@ -55,12 +68,14 @@ class Zone:
 
     ``oz_lanes``/``cz_lanes`` run upstream to downstream; ``*_pos_m`` is the detector's start position on
     its first lane, ``*_end_pos_m`` its end position on its last lane (the CZ ends at the stop line).
+    ``cz_truncated``: the CZ is shorter than ``cz_requested_m``; ``controlled`` false: too short to plan
+    on (no detectors, ``cz_detector`` None; ``cz_lanes``/``cz_length_m`` say what the approach holds).
     """
 
     lane: str
     approach_edge: str
     oz_detector: str | None
-    cz_detector: str
+    cz_detector: str | None
     oz_lanes: tuple[str, ...]
     cz_lanes: tuple[str, ...]
     oz_length_m: float
@@ -70,16 +85,21 @@ class Zone:
     oz_end_pos_m: float = 0.0
     cz_pos_m: float = 0.0
     cz_end_pos_m: float = 0.0
+    cz_requested_m: float = DEFAULT_CZ_LENGTH_M
+    cz_truncated: bool = False
+    controlled: bool = True
 
 
 @dataclass(frozen=True)
 class ZoneSet:
-    """All zones of one traffic light; ``cz_length_m``/``oz_length_m`` are the requested lengths."""
+    """All zones of one traffic light; ``cz_length_m``/``oz_length_m`` are the requested lengths,
+    ``min_cz_length_m`` the shortest CZ that is controlled."""
 
     tls_id: str
     cz_length_m: float
     oz_length_m: float
     zones: tuple[Zone, ...] = field(default_factory=tuple)
+    min_cz_length_m: float = MIN_CZ_LENGTH_M
 
     def by_lane(self) -> dict[str, Zone]:
         """Zones keyed by incoming lane id."""
@@ -91,7 +111,8 @@ class ZoneSet:
         for zone in self.zones:
             if zone.oz_detector:
                 ids.append(zone.oz_detector)
-            ids.append(zone.cz_detector)
+            if zone.cz_detector:
+                ids.append(zone.cz_detector)
         return tuple(ids)
 
     def to_json_dict(self) -> dict:
@@ -207,14 +228,21 @@ def derive_zones(
     tls_id: str,
     cz_length_m: float = DEFAULT_CZ_LENGTH_M,
     oz_length_m: float = DEFAULT_OZ_LENGTH_M,
+    min_cz_length_m: float = MIN_CZ_LENGTH_M,
 ) -> ZoneSet:
     """Derive the OZ/CZ of every incoming lane of traffic light ``tls_id`` in ``net_file``.
 
+    An approach shorter than the CZ gets a truncated CZ (``cz_truncated``); one whose CZ would be shorter
+    than ``min(min_cz_length_m, cz_length_m)`` is uncontrolled (``controlled`` false, no detectors). Both,
+    and a truncated OZ, are logged as warnings (one per kind, naming the lanes).
+
     Raises :class:`ScenarioError` for a missing/malformed net, a net without traffic lights, an unknown
-    ``tls_id`` or a zone length <= 0. Truncated zones are logged as warnings.
+    ``tls_id`` or a zone length <= 0.
     """
     cz_length_m = _check_length(cz_length_m, "cz_length_m", str(net_file))
     oz_length_m = _check_length(oz_length_m, "oz_length_m", str(net_file))
+    min_cz_length_m = _check_length(min_cz_length_m, "min_cz_length_m", str(net_file))
+    threshold_m = min(min_cz_length_m, cz_length_m)
     net = read_net(net_file)
     tls_ids = sorted(t.getID() for t in net.getTrafficLights())
     if not tls_ids:
@@ -224,6 +252,9 @@ def derive_zones(
     tls = net.getTLS(tls_id)
     zones: list[Zone] = []
     wanted = cz_length_m + oz_length_m
+    cz_short: list[str] = []
+    too_short: list[str] = []
+    oz_short: list[str] = []
     for lane in _incoming_lanes(tls):
         chain: list[tuple[str, float]] = [(lane.getID(), lane.getLength())]
         visited = {lane.getID()}
@@ -239,25 +270,27 @@ def derive_zones(
             current = pred
         cz_len = min(cz_length_m, total)
         oz_len = max(0.0, min(oz_length_m, total - cz_len))
-        truncated = cz_len < cz_length_m - 1e-9 or oz_len < oz_length_m - 1e-9
+        cz_truncated = cz_len < cz_length_m - 1e-9
+        truncated = cz_truncated or oz_len < oz_length_m - 1e-9
+        controlled = cz_len >= threshold_m - 1e-9
         cz_lanes, cz_pos, cz_end = _section(chain, 0.0, cz_len)
-        if oz_len >= MIN_ZONE_LENGTH_M:
+        if oz_len >= MIN_ZONE_LENGTH_M and controlled:
             oz_lanes, oz_pos, oz_end = _section(chain, cz_len, cz_len + oz_len)
             oz_det: str | None = f"OZ_{lane.getID()}"
         else:
             oz_lanes, oz_pos, oz_end, oz_det, oz_len = (), 0.0, 0.0, None, 0.0
-        if truncated:
-            log.warning(
-                "%s: approach of lane %s has only %.1f m upstream of the stop line (wanted %.1f m): "
-                "CZ %.1f m, OZ %.1f m (truncated)",
-                net_file, lane.getID(), total, wanted, cz_len, oz_len,
-            )
+        if not controlled:
+            too_short.append(f"{lane.getID()} ({cz_len:.1f} m)")
+        elif cz_truncated:
+            cz_short.append(f"{lane.getID()} ({cz_len:.1f} m)")
+        elif truncated:
+            oz_short.append(f"{lane.getID()} ({oz_len:.1f} m)")
         zones.append(
             Zone(
                 lane=lane.getID(),
                 approach_edge=lane.getEdge().getID(),
                 oz_detector=oz_det,
-                cz_detector=f"CZ_{lane.getID()}",
+                cz_detector=f"CZ_{lane.getID()}" if controlled else None,
                 oz_lanes=oz_lanes,
                 cz_lanes=cz_lanes,
                 oz_length_m=round(oz_len, 2),
@@ -267,9 +300,25 @@ def derive_zones(
                 oz_end_pos_m=round(oz_end, 2),
                 cz_pos_m=round(cz_pos, 2),
                 cz_end_pos_m=round(cz_end, 2),
+                cz_requested_m=cz_length_m,
+                cz_truncated=cz_truncated,
+                controlled=controlled,
             )
         )
-    return ZoneSet(tls_id=tls_id, cz_length_m=cz_length_m, oz_length_m=oz_length_m, zones=tuple(zones))
+    if cz_short:
+        log.warning("%s: traffic light %s: CZ truncated to the whole approach (shorter than the requested "
+                    "%g m; no OZ) on lane %s", net_file, tls_id, cz_length_m, ", ".join(cz_short))
+    if too_short:
+        log.warning("%s: traffic light %s: approach too short to plan on (CZ under %g m), left to SUMO "
+                    "without zone detectors: lane %s", net_file, tls_id, threshold_m, ", ".join(too_short))
+    if oz_short:
+        log.warning("%s: traffic light %s: OZ truncated (shorter than the requested %g m) on lane %s",
+                    net_file, tls_id, oz_length_m, ", ".join(oz_short))
+    if zones and not any(z.controlled for z in zones):
+        log.warning("%s: traffic light %s: no approach is long enough to control; the run is SUMO's alone",
+                    net_file, tls_id)
+    return ZoneSet(tls_id=tls_id, cz_length_m=cz_length_m, oz_length_m=oz_length_m, zones=tuple(zones),
+                   min_cz_length_m=min_cz_length_m)
 
 
 def zones_json_path(add_file: str | Path) -> Path:
@@ -304,7 +353,8 @@ def zones_to_xml(zoneset: ZoneSet) -> str:
     for zone in zoneset.zones:
         if zone.oz_detector:
             parts.append(_detector_xml(zone.oz_detector, zone.oz_lanes, zone.oz_pos_m, zone.oz_end_pos_m))
-        parts.append(_detector_xml(zone.cz_detector, zone.cz_lanes, zone.cz_pos_m, zone.cz_end_pos_m))
+        if zone.cz_detector:
+            parts.append(_detector_xml(zone.cz_detector, zone.cz_lanes, zone.cz_pos_m, zone.cz_end_pos_m))
     parts.append("</additional>\n")
     return "".join(parts)
 
@@ -339,7 +389,7 @@ def load_zones(json_file: str | Path) -> ZoneSet:
                 lane=str(z["lane"]),
                 approach_edge=str(z["approach_edge"]),
                 oz_detector=z["oz_detector"],
-                cz_detector=str(z["cz_detector"]),
+                cz_detector=None if z["cz_detector"] is None else str(z["cz_detector"]),
                 oz_lanes=tuple(z["oz_lanes"]),
                 cz_lanes=tuple(z["cz_lanes"]),
                 oz_length_m=float(z["oz_length_m"]),
@@ -349,6 +399,10 @@ def load_zones(json_file: str | Path) -> ZoneSet:
                 oz_end_pos_m=float(z.get("oz_end_pos_m", 0.0)),
                 cz_pos_m=float(z.get("cz_pos_m", 0.0)),
                 cz_end_pos_m=float(z.get("cz_end_pos_m", 0.0)),
+                cz_requested_m=float(z.get("cz_requested_m", data["cz_length_m"])),
+                cz_truncated=bool(z.get("cz_truncated", float(z["cz_length_m"])
+                                        < float(data["cz_length_m"]) - 1e-9)),
+                controlled=bool(z.get("controlled", True)),
             )
             for z in data["zones"]
         )
@@ -357,6 +411,7 @@ def load_zones(json_file: str | Path) -> ZoneSet:
             cz_length_m=float(data["cz_length_m"]),
             oz_length_m=float(data["oz_length_m"]),
             zones=zones,
+            min_cz_length_m=float(data.get("min_cz_length_m", MIN_CZ_LENGTH_M)),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise ScenarioError(f"{path}: missing or invalid field {exc}") from None

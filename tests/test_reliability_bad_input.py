@@ -115,7 +115,9 @@ def test_network_without_traffic_light_and_unknown_tls(tmp_path, good):
              "unknown traffic light 'X9'", "field 'tls'")
 
 
-def test_approach_shorter_than_the_cz(tmp_path):
+def test_approach_shorter_than_the_cz_is_accepted_with_a_truncated_cz(tmp_path, caplog):
+    """No longer refused (issue 18 item 7): the approach gets a truncated CZ, recorded in zones.json."""
+    from controller.runs.scenario import prepare_scenario
     from tests.test_scenarios_helpers import build_t_junction
 
     build_t_junction(tmp_path)
@@ -123,8 +125,14 @@ def test_approach_shorter_than_the_cz(tmp_path):
                                         '</configuration>')
     east = tmp_path / "east.rou.xml"        # e_in has 242.8 m before the stop line, the CZ wants 300
     east.write_text('<routes><trip id="a" depart="0" from="e_in" to="w_out"/></routes>')
-    _refused(tmp_path, RunConfig(str(tmp_path / "t.sumocfg"), str(east)), "t.net.xml", "e_in_0",
-             "shorter than the CZ", "field 'cz_length_m'")
+    work = tmp_path / "work"
+    work.mkdir()
+    with caplog.at_level("WARNING", logger="sumo_scenarios.zones"):
+        prep = prepare_scenario(RunConfig(str(tmp_path / "t.sumocfg"), str(east)), work)
+    zones = {z["lane"]: z for z in json.loads(prep.zones_json.read_text())["zones"]}
+    assert zones["e_in_0"]["cz_truncated"] and zones["e_in_0"]["controlled"]
+    assert zones["e_in_0"]["cz_length_m"] == pytest.approx(242.8) and zones["e_in_0"]["cz_requested_m"] == 300
+    assert any("e_in_0" in r.getMessage() and "truncated" in r.getMessage() for r in caplog.records)
 
 
 def test_green_time_zero_in_the_network(tmp_path, good):

@@ -35,6 +35,8 @@ def test_derive_zones_spans_edges_and_truncates(tnet, caplog):
     east = zones["e_in_0"]  # 250 m arm: CZ truncated, no room for an OZ
     assert east.truncated and east.cz_length_m == pytest.approx(242.8) and east.cz_pos_m == 0
     assert east.oz_detector is None and east.oz_lanes == () and east.oz_length_m == 0
+    assert east.cz_truncated and east.controlled and east.cz_requested_m == 300
+    assert not west.cz_truncated and west.controlled and not south.cz_truncated
     warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
     assert len(warnings) == 1 and "e_in_0" in warnings[0] and "truncated" in warnings[0]
 
@@ -50,9 +52,9 @@ def test_write_load_roundtrip(tnet, tmp_path):
     assert js == tmp_path / "t.zones.json" == zones_json_path(add)
     assert load_zones(js) == zs
     data = json.loads(js.read_text())
-    assert set(data) == {"tls_id", "cz_length_m", "oz_length_m", "zones"}
+    assert set(data) == {"tls_id", "cz_length_m", "oz_length_m", "zones", "min_cz_length_m"}
     assert {"lane", "approach_edge", "oz_detector", "cz_detector", "oz_lanes", "cz_lanes", "oz_length_m",
-            "cz_length_m", "truncated"} <= set(data["zones"][0])
+            "cz_length_m", "truncated", "cz_requested_m", "cz_truncated", "controlled"} <= set(data["zones"][0])
     with pytest.raises(ScenarioError, match="exists"):
         write_zones(zs, add, overwrite=False)
 
@@ -111,3 +113,67 @@ def test_zones_cli_and_bad_input(tnet, tmp_path, capsys):
     fails(args[:-1] + [str(new), "--oz-length", "-5"], "oz_length_m")
     assert not new.exists() and not (tmp_path / "new.zones.json").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp files left
+
+
+def test_too_short_approach_is_uncontrolled_and_skipped(tnet, tmp_path, caplog):
+    """A CZ under the minimum gets no detectors, is marked uncontrolled and left out of the layout."""
+    from controller.snapshot import ZoneLayout
+    from sumo_scenarios.zones import MIN_CZ_LENGTH_M
+
+    assert MIN_CZ_LENGTH_M == 50.0    # documented in zones.py and docs/outputs.md
+    with caplog.at_level(logging.WARNING, logger="sumo_scenarios.zones"):
+        zs = derive_zones(tnet, "J", min_cz_length_m=245)    # east arm: 242.8 m < 245 m
+    east = zs.by_lane()["e_in_0"]
+    assert not east.controlled and east.cz_detector is None and east.oz_detector is None
+    assert east.cz_truncated and east.cz_length_m == pytest.approx(242.8)
+    assert zs.by_lane()["w2_0"].controlled and zs.min_cz_length_m == 245
+    assert "CZ_e_in_0" not in zs.detector_ids() and "CZ_w2_0" in zs.detector_ids()
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert any("e_in_0" in w and "left to SUMO" in w for w in warnings), warnings
+    add, js = write_zones(zs, tmp_path / "t.zones.add.xml")
+    assert "e_in_0" not in add.read_text()
+    assert load_zones(js) == zs
+    data = json.loads(js.read_text())
+    assert [z["controlled"] for z in data["zones"] if z["lane"] == "e_in_0"] == [False]
+
+    layout = ZoneLayout.from_json(js)
+    assert [z.lane for z in layout.uncontrolled] == ["e_in_0"]
+    assert "e_in_0" not in {z.lane for z in layout.zones}
+    assert all(det != "CZ_e_in_0" for det, _zone, _lane in layout.detectors())
+    summary = layout.summary()
+    assert summary["uncontrolled"] == [{"lane": "e_in_0", "approach_edge": "e_in", "cz_length_m": 242.8}]
+    assert summary["cz_truncated"] == [] and summary["min_cz_length_m"] == 245
+    assert ZoneLayout.from_zoneset(zs).summary()["uncontrolled"] == summary["uncontrolled"]
+
+    # SUMO loads the detectors without the uncontrolled approach
+    conn = traci_session(["-n", str(tnet), "-a", str(add), "--end", "1"])
+    try:
+        assert set(conn.lanearea.getIDList()) == {"OZ_w2_0", "CZ_w2_0", "OZ_s_in_0", "CZ_s_in_0"}
+    finally:
+        conn.close()
+
+    # a requested CZ shorter than the minimum is the user's choice: controlled
+    short = derive_zones(tnet, "J", cz_length_m=30, oz_length_m=100)
+    assert all(z.controlled and not z.cz_truncated for z in short.zones)
+
+
+def test_zone_layout_reads_flags_and_refuses_bad_ones(tnet, tmp_path):
+    from controller.errors import InputError
+    from controller.snapshot import ZoneLayout
+
+    _add, js = write_zones(derive_zones(tnet, "J"), tmp_path / "t.zones.add.xml")
+    layout = ZoneLayout.from_json(js)
+    assert [z.lane for z in layout.zones if z.cz_truncated] == ["e_in_0"]
+    assert layout.summary()["cz_truncated"] == [{"lane": "e_in_0", "approach_edge": "e_in",
+                                                 "cz_length_m": 242.8}]
+    data = json.loads(js.read_text())
+    for z in data["zones"]:                  # a zones file of before issue 18: the flag is derived
+        for key in ("cz_truncated", "controlled", "cz_requested_m"):
+            del z[key]
+    old = tmp_path / "old.zones.json"
+    old.write_text(json.dumps(data))
+    assert ZoneLayout.from_json(old).summary()["cz_truncated"] == layout.summary()["cz_truncated"]
+    data["zones"][0]["controlled"] = "no"
+    old.write_text(json.dumps(data))
+    with pytest.raises(InputError, match=r"old.zones.json: field 'zones\[0\].controlled' must be true or false"):
+        ZoneLayout.from_json(old)

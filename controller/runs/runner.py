@@ -266,6 +266,7 @@ def run_one(spec: RunSpec) -> Path:
             "method": config.method,
             "seed": config.seed,
             "tls_id": prep.tls_id,
+            "zones": listener.layout.summary(),
             "sim_end_s": result["sim_time_s"],
             **aggregate(rows, recorder),
             "safety": stats,

@@ -2,7 +2,9 @@
 
 :func:`check_scenario` refuses, once per batch, what every run on a scenario shares (the cfg, its
 network and additional files, the traffic light, the zones); :func:`prepare_scenario` resolves them
-for one run, derives the zones when the scenario has none, validates the demand
+for one run, derives the zones when the scenario has none (an approach shorter than the CZ gets a
+truncated CZ, one too short to plan on is left to SUMO: :func:`sumo_scenarios.zones.derive_zones`
+logs both, zones.json and metrics.json's ``zones`` section record them), validates the demand
 (:func:`validate_demand`) and marks vehicle kinds with ``mpr``. Errors are :class:`InputError` lines
 naming the file and the field.
 """
@@ -121,36 +123,6 @@ class PreparedScenario:
     vehicles_in_demand: int
 
 
-def _demand_edges(demand: str) -> set[str]:
-    """Edges a route file names (routes, from/to/via); empty if it cannot be read (checked later)."""
-    try:
-        root = ET.parse(str(Path(demand).expanduser())).getroot()
-    except (ET.ParseError, OSError):
-        return set()
-    edges: set[str] = set()
-    for el in root.iter():
-        for attr in ("edges", "from", "to", "via"):
-            edges.update((el.get(attr) or "").split())
-    return edges
-
-
-def _check_zone_lengths(zoneset: Any, net: Path, demand: str) -> None:
-    """Refuse a derived CZ shorter than asked for on an approach the demand uses.
-
-    An approach shorter than CZ + OZ only shortens the OZ (observation; logged by
-    :func:`sumo_scenarios.zones.derive_zones`); an approach shorter than the CZ would put platoon
-    formation (t_0) at the approach's start, so it is an error.
-    """
-    used = _demand_edges(demand)
-    for z in zoneset.zones:
-        if z.cz_length_m >= zoneset.cz_length_m - 1e-6:
-            continue
-        edges = {lane.rpartition("_")[0] for lane in (*z.cz_lanes, *z.oz_lanes)}
-        if not used or edges & used:
-            raise InputError(f"{net}: approach lane {z.lane!r} has only {z.cz_length_m:g} m before the stop "
-                             f"line, shorter than the CZ (field 'cz_length_m' = {zoneset.cz_length_m:g})")
-
-
 def resolve_scenario_path(name_or_path: str) -> Path:
     try:
         return Path(scenario_path(name_or_path)).resolve()
@@ -227,7 +199,6 @@ def prepare_scenario(config: RunConfig, work_dir: Path) -> PreparedScenario:
             add_file, zones_json = write_zones(zoneset, work_dir / "zones.add.xml")
         except ScenarioError as exc:
             raise InputError(str(exc)) from None
-        _check_zone_lengths(zoneset, net, config.demand)
         additionals.append(Path(add_file).resolve())
         zones_json = Path(zones_json).resolve()
         layout = ZoneLayout.from_json(zones_json)
