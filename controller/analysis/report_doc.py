@@ -11,9 +11,9 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from controller.analysis.report_figures import plot_green, plot_metric_bars, plot_trajectories
-from controller.analysis.report_values import (KIND_VALUES, RUN_VALUES, STAT_NAMES, GreenPhase, ReportOptions,
-                                               controller_rows, method_rank, read_trajectories, resolve_lane,
-                                               signal_program, trajectory_runs)
+from controller.analysis.report_values import (KIND_VALUES, RELATIVE_VALUES, RUN_VALUES, STAT_NAMES, GreenPhase,
+                                               ReportOptions, common_span_fuel, controller_rows, method_rank,
+                                               read_trajectories, resolve_lane, signal_program, trajectory_runs)
 from controller.runs.run_folder import Run, is_number
 
 __all__ = ["Document", "write_document", "fmt", "stats_cell"]
@@ -154,8 +154,12 @@ def write_document(out: Path, runs: Sequence[Run], options: ReportOptions, *,
         "in the CZ at the end, so it can differ.)",
         "Headway: each vehicle's mean front-bumper headway to its leader over its CZ steps with a leader "
         "in range; vehicles without a leader in range are left out.",
-        "Fuel: Akcelik model (paper eq. 11-12) in the CZ [mL]; SUMO HBEFA `fuel_abs` of the whole trip [mg] "
-        "over **completed trips only** (empty when no trip completed before the end of the run).",
+        "Fuel: Akcelik model (paper eq. 11-12) in the CZ [mL]; the same model from CZ entry to a fixed "
+        "distance past the stop line (`metrics.json` `fuel_exit_distance_m`, 200 m by default) over the "
+        "CZ-passed vehicles that drove that whole span, so that the re-acceleration after the line counts "
+        "for every method; SUMO HBEFA `fuel_abs` of the whole trip [mg] and per km (total `fuel_abs` over "
+        "total `routeLength`) over **completed trips only** (empty when no trip completed before the end "
+        "of the run).",
         "Vehicles passed per green: per approach and green phase; max over all greens of a run, and mean "
         "over greens that passed at least one vehicle. Cycle numbers start at 0. The last green of a run "
         "may be cut short by the end of the simulation.",
@@ -181,7 +185,9 @@ def write_document(out: Path, runs: Sequence[Run], options: ReportOptions, *,
         base = next((s for s in rows if s["method"] == "none"), None)
         if base is not None and len(rows) > 1:
             rel = []
-            for name, label, unit in RUN_VALUES[:7]:
+            for name, label, unit in RUN_VALUES:
+                if name not in RELATIVE_VALUES:
+                    continue
                 cells = []
                 for s in rows:
                     if s is base:
@@ -250,9 +256,12 @@ def write_document(out: Path, runs: Sequence[Run], options: ReportOptions, *,
         doc.img(plot_green(out, demand, table_vals, methods, approaches), f"vehicles passed per green, {demand}")
 
     doc.h(2, "Fuel per vehicle")
+    _fuel_section(doc, runs, demands, summary)
     doc.img(plot_metric_bars(out, "fuel_per_vehicle.png",
                               [("fuel_akcelik_cz_ml", "Akcelik fuel in the CZ [mL/veh]"),
-                               ("fuel_sumo_mg", "SUMO HBEFA fuel per completed trip [mg/veh]")],
+                               ("fuel_akcelik_span_ml", "Akcelik fuel, CZ entry to span end [mL/veh]"),
+                               ("fuel_sumo_mg", "SUMO HBEFA fuel per completed trip [mg/veh]"),
+                               ("fuel_sumo_g_per_km", "SUMO HBEFA fuel per km [g/km]")],
                               "Fuel per vehicle", summary, values, runs), "fuel per vehicle")
     doc.h(2, "CZ travel time, idling time and headway")
     doc.img(plot_metric_bars(out, "cz_travel_time.png", [("cz_travel_time_s", "CZ travel time [s/veh]")],
@@ -343,6 +352,38 @@ def write_document(out: Path, runs: Sequence[Run], options: ReportOptions, *,
     (out / "report.md").write_text(doc.markdown(), encoding="utf-8")
     if options.html:
         (out / "report.html").write_text(doc.html("Mixed-platoon results report"), encoding="utf-8")
+
+
+def _fuel_section(doc: Document, runs: Sequence[Run], demands: Sequence[str],
+                  summary: Sequence[Mapping[str, Any]]) -> None:
+    """The fuel figures side by side: CZ only, over the span (all vehicles that drove it, and the
+    vehicles that drove it under every method), SUMO's HBEFA per trip and per km."""
+    spans = sorted({r.metrics.get("fuel_exit_distance_m") for r in runs
+                    if is_number(r.metrics.get("fuel_exit_distance_m"))})
+    span_text = " / ".join(f"{s:g} m" for s in spans) if spans else "not recorded"
+    doc.p("Fuel over the same work. The Akcelik figure in the CZ stops at the stop line, so a queue that "
+          "idles in the CZ and re-accelerates after the line looks cheap; the span figure adds the steps "
+          f"after the line up to the span's end ({span_text} past the line, `metrics.json` "
+          "`fuel_exit_distance_m`). *All* is over the CZ-passed vehicles of a run that drove the whole span; "
+          "*common* over the vehicles that drove it under every method of the same demand and seed (mean "
+          "over those seeds), the fairest comparison. HBEFA: SUMO's `fuel_abs` over completed trips.")
+    common = common_span_fuel(runs)
+    for demand in demands:
+        rows = [s for s in summary if s["demand"] == demand]
+        if not rows:
+            continue
+        doc.h(3, f"Demand `{demand}`")
+        table = []
+        for s in rows:
+            c = common.get((demand, s["method"]), {})
+            table.append([s["method"], stats_cell(s, "fuel_akcelik_cz_ml"), stats_cell(s, "fuel_akcelik_span_ml"),
+                          stats_cell(s, "span_travel_time_s"), stats_cell(s, "span_vehicles_n"),
+                          fmt(c.get("fuel_akcelik_cz_ml")), fmt(c.get("fuel_akcelik_span_ml")),
+                          fmt(c.get("vehicles_n"), 1), stats_cell(s, "fuel_sumo_mg"),
+                          stats_cell(s, "fuel_sumo_g_per_km")])
+        doc.table(["method", "CZ only, all [mL/veh]", "span, all [mL/veh]", "span time, all [s/veh]",
+                   "vehicles over the span", "CZ only, common [mL/veh]", "span, common [mL/veh]",
+                   "common vehicles", "HBEFA [mg/trip]", "HBEFA [g/km]"], table)
 
 
 def _trajectory_section(doc: Document, runs: list[Run], demands: list[str], out: Path, options: ReportOptions,

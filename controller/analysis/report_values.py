@@ -15,13 +15,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
-from controller.runs.run_folder import (Run, RunFolderError, discover_run_folders, is_count, is_number, load_run,
-                                        wrong_type_message)
+from controller.runs.run_folder import (Run, RunFolderError, discover_run_folders, hbefa_g_per_km, is_count,
+                                        is_number, load_run, wrong_type_message)
 from sumo_scenarios import ScenarioError, scenario_path
 from sumo_scenarios.signal_program import SignalProgram, read_signal_program
 from sumo_scenarios.sumocfg import cfg_inputs
 
-__all__ = ["ReportError", "ReportOptions", "GreenPhase", "RUN_VALUES", "METHOD_ORDER", "load_runs", "method_rank",
+__all__ = ["ReportError", "ReportOptions", "GreenPhase", "RUN_VALUES", "RELATIVE_VALUES", "FUEL_VALUES",
+           "common_span_fuel", "METHOD_ORDER", "load_runs", "method_rank",
            "signal_program", "static_program", "green_phases", "run_values", "stats", "aggregate_runs",
            "kind_values", "kind_rows", "platoon_positions", "position_rows", "controller_rows",
            "read_trajectories", "resolve_lane", "trajectory_runs", "cycles_available"]
@@ -37,7 +38,11 @@ RUN_VALUES: tuple[tuple[str, str, str], ...] = (
     ("idle_time_s", "Idling time", "s"),
     ("mean_headway_cz_m", "Headway in the CZ", "m"),
     ("fuel_akcelik_cz_ml", "Fuel in the CZ (Akcelik)", "mL"),
+    ("fuel_akcelik_span_ml", "Fuel from CZ entry to the span's end past the stop line (Akcelik)", "mL"),
+    ("span_travel_time_s", "Time from CZ entry to the span's end past the stop line", "s"),
+    ("span_vehicles_n", "Vehicles that drove the whole fuel span", ""),
     ("fuel_sumo_mg", "Fuel per trip (SUMO HBEFA, completed trips)", "mg"),
+    ("fuel_sumo_g_per_km", "Fuel per km (SUMO HBEFA, completed trips)", "g/km"),
     ("passed_per_green_max_veh", "Vehicles passed per green, max", "veh"),
     ("passed_per_green_mean_veh", "Vehicles passed per green, mean over used greens", "veh"),
     ("vehicles_n", "Vehicles", ""),
@@ -49,6 +54,12 @@ RUN_VALUES: tuple[tuple[str, str, str], ...] = (
     ("emergency_braking_n", "Emergency braking events", ""),
 )
 VALUE_NAMES = tuple(v[0] for v in RUN_VALUES)
+#: values shown as a change relative to ``none`` in the report (vehicle means, not counts)
+RELATIVE_VALUES = ("cz_travel_time_s", "idle_time_s", "mean_headway_cz_m", "fuel_akcelik_cz_ml",
+                   "fuel_akcelik_span_ml", "span_travel_time_s", "fuel_sumo_mg", "fuel_sumo_g_per_km",
+                   "passed_per_green_max_veh", "passed_per_green_mean_veh")
+#: the fuel figures the report puts side by side (docs/report.md, "Fuel over the same work")
+FUEL_VALUES = ("fuel_akcelik_cz_ml", "fuel_akcelik_span_ml", "fuel_sumo_mg", "fuel_sumo_g_per_km")
 STAT_NAMES = ("mean", "std", "min", "max", "seeds")
 
 
@@ -172,6 +183,11 @@ def _passed(rows: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
     return [r for r in rows if is_number(r["cz_entry_s"]) and is_number(r["cz_exit_s"])]
 
 
+def _spanned(passed: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """CZ-passed vehicles that drove the whole fuel span (run folders before it have none)."""
+    return [r for r in passed if is_number(r.get("fuel_akcelik_span_ml"))]
+
+
 def _approach_lanes(run: Run) -> list[str]:
     lanes: list[str] = []
     if run.zones and isinstance(run.zones.get("zones"), list):
@@ -256,6 +272,7 @@ def run_values(run: Run, phases: Sequence[GreenPhase] | None = None) -> dict[str
     """The per-run values of :data:`RUN_VALUES` (None where undefined)."""
     rows = run.vehicles
     passed = _passed(rows)
+    spanned = _spanned(passed)
     completed = [r for r in rows if is_number(r["completed"]) and r["completed"] > 0]
     if phases is None:
         phases = green_phases(run)[0]
@@ -282,7 +299,11 @@ def run_values(run: Run, phases: Sequence[GreenPhase] | None = None) -> dict[str
         "idle_time_s": _mean(r["idle_time_s"] for r in passed),
         "mean_headway_cz_m": _mean(r["mean_headway_cz_m"] for r in passed),
         "fuel_akcelik_cz_ml": _mean(r["fuel_akcelik_cz_ml"] for r in passed),
+        "fuel_akcelik_span_ml": _mean(r["fuel_akcelik_span_ml"] for r in spanned),
+        "span_travel_time_s": _mean(r["span_travel_time_s"] for r in spanned),
+        "span_vehicles_n": len(spanned) if spanned or any("fuel_akcelik_span_ml" in r for r in rows) else None,
         "fuel_sumo_mg": _mean(r["fuel_sumo_mg"] for r in completed),
+        "fuel_sumo_g_per_km": hbefa_g_per_km(completed),
         "passed_per_green_max_veh": max(counts) if counts else None,
         "passed_per_green_mean_veh": (math.fsum(used) / len(used)) if used else None,
         "vehicles_n": len(rows),
@@ -324,8 +345,41 @@ def aggregate_runs(runs: Sequence[Run], values: Mapping[tuple[str, str, int], Ma
     return rows
 
 
-KIND_VALUES = ("cz_travel_time_s", "idle_time_s", "mean_headway_cz_m", "fuel_akcelik_cz_ml", "fuel_sumo_mg",
-               "cz_passed_n")
+def common_span_fuel(runs: Sequence[Run]) -> dict[tuple[str, str], dict[str, float | int | None]]:
+    """Per (demand, method): Akcelik fuel over the span and in the CZ averaged over the *same* vehicles for
+    every method: per (demand, seed), the vehicle ids that drove the whole span in the run of every
+    method of that demand and seed; the per-seed means over them, then the mean over seeds
+    (``fuel_akcelik_span_ml``, ``fuel_akcelik_cz_ml``, ``vehicles_n`` per seed, ``seeds``)."""
+    out: dict[tuple[str, str], dict[str, float | int | None]] = {}
+    for demand in sorted({r.demand for r in runs}):
+        druns = [r for r in runs if r.demand == demand]
+        methods = sorted({r.method for r in druns}, key=method_rank)
+        per: dict[str, list[tuple[float, float, int]]] = {m: [] for m in methods}
+        for seed in sorted({r.seed for r in druns}):
+            by_method = {r.method: r for r in druns if r.seed == seed}
+            if set(by_method) != set(methods):
+                continue                      # a seed not run with every method: not comparable
+            spans = {m: {str(v["id"]): v for v in _spanned(_passed(r.vehicles))} for m, r in by_method.items()}
+            ids = set.intersection(*(set(s) for s in spans.values()))
+            if not ids:
+                continue
+            for m in methods:
+                rows = [spans[m][i] for i in sorted(ids)]
+                per[m].append((_mean(v["fuel_akcelik_span_ml"] for v in rows) or 0.0,
+                               _mean(v["fuel_akcelik_cz_ml"] for v in rows) or 0.0, len(rows)))
+        for m in methods:
+            vals = per[m]
+            out[(demand, m)] = {
+                "fuel_akcelik_span_ml": math.fsum(v[0] for v in vals) / len(vals) if vals else None,
+                "fuel_akcelik_cz_ml": math.fsum(v[1] for v in vals) / len(vals) if vals else None,
+                "vehicles_n": math.fsum(v[2] for v in vals) / len(vals) if vals else None,
+                "seeds": len(vals),
+            }
+    return out
+
+
+KIND_VALUES = ("cz_travel_time_s", "idle_time_s", "mean_headway_cz_m", "fuel_akcelik_cz_ml", "fuel_akcelik_span_ml",
+               "span_travel_time_s", "fuel_sumo_mg", "fuel_sumo_g_per_km", "cz_passed_n", "span_vehicles_n")
 KIND_COLUMNS = ("demand", "method", "kind", "n_seeds") + tuple(
     f"{name}_{s}" for name in KIND_VALUES for s in STAT_NAMES)
 
