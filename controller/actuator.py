@@ -3,7 +3,9 @@
 A command issued after step k sets the vehicle's speed for step k+1. At the next snapshot the actuator
 compares the speed reached with the command: a difference above ``tol_mps`` means SUMO's checks (safe
 speed, acceleration limits, right of way, red light; speedMode 31) overrode it, and is counted per
-source (``blov``, a method name) and per vehicle.
+source (``blov``, a method name) and per vehicle. Each override is also given a cause
+(:mod:`controller.override_causes`: the bound of SUMO's speed formula that the reached speed equals,
+from SUMO's own follow and stop speeds), counted per source; nothing is computed for kept commands.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import logging
 from collections import Counter
 from typing import Any, NamedTuple
 
+from controller.override_causes import OverrideClassifier
 from controller.snapshot import Snapshot
 
 __all__ = ["Actuator", "CommandOutcome", "SAFE_SPEED_MODE"]
@@ -49,18 +52,27 @@ class Actuator:
         self.overrides: Counter[str] = Counter()
         self.overrides_by_vehicle: Counter[str] = Counter()
         self.commands_by_vehicle: Counter[str] = Counter()
+        self.override_causes: dict[str, Counter[str]] = {}
+        """source -> cause -> overridden commands (:mod:`controller.override_causes`)."""
+        self.override_log: list[tuple[float, str, str, str]] = []
+        """(time_s, vehicle_id, source, cause) of every override, kept only when tracing."""
+        self.classifier = OverrideClassifier(sim, self.tol_mps)
         self._pending: dict[str, tuple[float, str]] = {}     # vid -> (commanded, source)
         self._moded: set[str] = set()
         self._snapshot: Snapshot | None = None
         self.last_overridden: set[str] = set()
         """Vehicles whose command of the previous step SUMO overrode (as of the last :meth:`bind`)."""
+        self.last_override_causes: dict[str, str] = {}
+        """vehicle id -> cause of the overrides of :attr:`last_overridden`."""
 
     def bind(self, snapshot: Snapshot) -> None:
         """Resolve the previous step's commands against ``snapshot`` and make it current."""
         vehicles = snapshot.vehicles
         tol = self.tol_mps
-        prev = self._snapshot.vehicles if self._snapshot is not None else {}
+        prev_snapshot = self._snapshot
+        prev = prev_snapshot.vehicles if prev_snapshot is not None else {}
         overridden_now: set[str] = set()
+        causes_now: dict[str, str] = {}
         for vid, (commanded, source) in self._pending.items():
             v = vehicles.get(vid)
             if v is None:
@@ -70,12 +82,21 @@ class Actuator:
                 overridden_now.add(vid)
                 self.overrides[source] += 1
                 self.overrides_by_vehicle[vid] += 1
+                cause = self.classifier.classify(vid, commanded, v.speed_mps, prev_snapshot)
+                causes_now[vid] = cause
+                by_cause = self.override_causes.get(source)
+                if by_cause is None:
+                    by_cause = self.override_causes[source] = Counter()
+                by_cause[cause] += 1
+                if self.trace_enabled:
+                    self.override_log.append((snapshot.time_s, vid, source, cause))
             if self.trace_enabled:
                 before = prev[vid].speed_mps if vid in prev else float("nan")
                 self.trace.append(CommandOutcome(snapshot.time_s, vid, source, before,
                                                  commanded, v.speed_mps, v.accel_mps2, overridden))
         self._pending = {}
         self.last_overridden = overridden_now
+        self.last_override_causes = causes_now
         for vid in snapshot.arrived:
             self._moded.discard(vid)
         self._snapshot = snapshot
@@ -114,6 +135,12 @@ class Actuator:
         """E.g. 0 to forbid lane changes inside the CZ, 1621 (SUMO's default) to allow them again."""
         self.sim.vehicle.setLaneChangeMode(vehicle_id, int(mode))
 
-    def summary(self) -> dict[str, dict[str, int]]:
-        return {"commands": dict(sorted(self.commands.items())),
-                "overrides": dict(sorted(self.overrides.items()))}
+    def summary(self) -> dict[str, Any]:
+        """``commands`` and ``overrides`` per source, ``override_share`` (overrides / commands) per
+        source with commands, and ``override_causes`` (cause -> count, per source with overrides)."""
+        commands = dict(sorted(self.commands.items()))
+        return {"commands": commands,
+                "overrides": dict(sorted(self.overrides.items())),
+                "override_share": {src: self.overrides.get(src, 0) / n for src, n in commands.items() if n},
+                "override_causes": {src: dict(sorted(c.items()))
+                                    for src, c in sorted(self.override_causes.items())}}

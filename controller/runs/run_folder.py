@@ -341,7 +341,8 @@ METRICS_FIELD_TYPES: tuple[tuple[str, str], ...] = (
     ("sim_end_s", "number"), ("vehicles", "count"),
     ("safety.collisions", "count"), ("safety.teleports", "count"), ("safety.emergency_braking", "count"),
     ("by_approach", "object"), ("safety", "object"), ("method_metrics", "object"), ("control", "object"),
-    ("control.commands", "object of numbers"), ("control.overrides", "object of numbers"), ("config", "object"),
+    ("control.commands", "object of numbers"), ("control.overrides", "object of numbers"),
+    ("control.override_share", "object of numbers"), ("control.override_causes", "object"), ("config", "object"),
 )
 
 _TYPE_CHECKS = {
