@@ -140,3 +140,17 @@ def test_summary_counts_causes_per_source(provoked):
     for cause in ("red_light", "leader_safe_speed", "accel_limit", "decel_limit", "speed_limit"):
         assert by_cause.get(cause, 0) > 0, by_cause
     assert s["override_share"]["provoke"] == pytest.approx(s["overrides"]["provoke"] / s["commands"]["provoke"])
+
+
+def test_read_back_refuses_wrong_type_cause_fields(tmp_path):
+    """metrics.json read back: the new control fields of the wrong type are refused naming the field."""
+    from controller.runs import run_folder as rf
+
+    path = tmp_path / "metrics.json"
+    good = {"control": {"commands": {"x": 4}, "overrides": {"x": 1}, "override_share": {"x": 0.25},
+                        "override_causes": {"x": {"leader_safe_speed": 1}}}}
+    rf.check_metrics_types(good, path)
+    for field, bad in (("override_share", {"x": "a quarter"}), ("override_causes", ["leader_safe_speed"])):
+        metrics = {"control": {**good["control"], field: bad}}
+        with pytest.raises(rf.RunFolderError, match=rf"field 'control.{field}'"):
+            rf.check_metrics_types(metrics, path)
