@@ -32,8 +32,8 @@ from controller.blov import blov_speed_commands
 from controller.errors import ConfigError
 from controller.methods.base import Method, register_method
 from controller.methods.platoon_options import PLATOON_DEFAULTS, check_platoon_options
-from controller.methods.prediction import (arrival_time, free_vehicle_prediction, green_to_use, plan_arrays,
-                                          plan_state_at)
+from controller.methods.prediction import (arrival_time, clear_time, free_vehicle_prediction, green_to_use,
+                                          plan_arrays, plan_state_at)
 from controller.snapshot import CAV, CZ, MZ
 
 if TYPE_CHECKING:
@@ -170,10 +170,12 @@ class PlatoonMethod(Method):
         """Equilibrium headway time d*/v* [s]: members of a platoon cross this far apart."""
         gap_time = opts["ahead_gap_time_s"]
         self.ahead_gap_time_s = self.headway_time_s if gap_time is None else float(gap_time)
-        self.yellow_pass_s = self.coordinator.v_star / (2.0 * abs(float(params.a_min_mps2)))
-        """A member may still cross this long after its green ends [s]: at v* it is within its
-        comfortable stopping distance v*^2 / 2b of the line at the yellow's onset, so SUMO lets it
-        pass (0.98 s with Table 1)."""
+        self.yellow_pass_s = self.headway_time_s
+        """A member is carried if it can cross up to one headway d*/v* after its green ends [s]. At
+        the yellow's onset SUMO lets a vehicle pass that cannot stop comfortably (at v*, within
+        v*^2 / 2b = 11.4 m); the rest is optimism that costs little: a carried member that does not
+        make it stops at the line as it would uncontrolled, while a member left out when it could
+        have crossed loses a whole cycle."""
         self.start_margin_s = float(opts["green_start_margin_s"])
         """The lead reaches the line no sooner than this after its green starts [s]."""
         self._tails: dict[str, PlatoonRecord] = {}
@@ -297,8 +299,12 @@ class PlatoonMethod(Method):
         now = snap.time_s
         earliest = now + self._earliest_arrival_s(lead)
         if ahead is not None:
-            arrival = arrival_time(ahead.t_s, ahead.position_m, ahead.speed_mps)
-            earliest = max(earliest, arrival + self.ahead_gap_time_s)
+            if self.opts["ahead_gap_time_s"] is None:
+                # arrive at v* no sooner than SUMO's safe gap behind the vehicle ahead allows
+                earliest = max(earliest, clear_time(ahead, self.coordinator.v_star, self.params))
+            else:
+                arrival = arrival_time(ahead.t_s, ahead.position_m, ahead.speed_mps)
+                earliest = max(earliest, arrival + self.ahead_gap_time_s)
         windows = list(info.windows)
         until = self._lead_again_until.get(lead.id)
         if until is not None:

@@ -14,9 +14,11 @@ import numpy as np
 
 from cloud_coordinator import AheadTrajectory
 from cloud_coordinator.coordinator import Plan
+from cloud_coordinator.models import krauss_required_gap
+from cloud_coordinator.params import Params
 
-__all__ = ["NEWELL_WAVE_TIME_S", "arrival_time", "free_vehicle_prediction", "green_to_use", "plan_arrays",
-           "plan_state_at"]
+__all__ = ["NEWELL_WAVE_TIME_S", "arrival_time", "clear_time", "free_vehicle_prediction", "green_to_use",
+           "plan_arrays", "plan_state_at"]
 
 
 def plan_arrays(plan: Plan, vehicle_id: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -135,3 +137,25 @@ def green_to_use(windows: list[tuple[float, float]], now_s: float, dist_m: float
         if r + yellow_pass_s > arrival:
             return max(g, now_s)
     return max(windows[-1][0], now_s)
+
+
+def clear_time(ahead: AheadTrajectory, speed_mps: float, params: Params) -> float:
+    """First time [s] a follower could cross the stop line at ``speed_mps`` behind the predicted
+    vehicle ``ahead`` without SUMO's Krauss check braking it: the vehicle ahead is then at least its
+    length plus the Krauss safe gap (:func:`cloud_coordinator.models.krauss_required_gap`) past the
+    line. Behind a queue that discharges slowly this is well after the queue's own crossing; behind
+    a vehicle at the same speed it is about one headway. Past the prediction's end the vehicle
+    ahead is extrapolated at its last speed."""
+    length = params.vehicle_length_m if ahead.length_m is None else float(ahead.length_m)
+    need = length + krauss_required_gap(speed_mps, np.asarray(ahead.speed_mps, float), params)
+    ok = np.nonzero(np.asarray(ahead.position_m, float) >= need)[0]
+    t, x, v = (np.asarray(a, float) for a in (ahead.t_s, ahead.position_m, ahead.speed_mps))
+    if ok.size:
+        k = int(ok[0])
+        if k == 0:
+            return float(t[0])
+        # linear between the samples of the margin x - need
+        m0, m1 = x[k - 1] - need[k - 1], x[k] - need[k]
+        return float(t[k - 1] + (t[k] - t[k - 1]) * (-m0) / max(m1 - m0, 1e-9))
+    last_need = length + float(krauss_required_gap(speed_mps, v[-1], params))
+    return float(t[-1] + max(last_need - x[-1], 0.0) / max(v[-1], 0.5))
