@@ -99,6 +99,8 @@ class Actuator:
         self.last_override_causes = causes_now
         for vid in snapshot.arrived:
             self._moded.discard(vid)
+        if snapshot.arrived:
+            self.classifier.forget(snapshot.arrived)
         self._snapshot = snapshot
 
     def command_speed(self, vehicle_id: str, speed_mps: float, source: str) -> None:

@@ -22,7 +22,11 @@ bound found matched SUMO's speed to 1e-12 m/s.
     ``v - decel * dt``: the command asked for harder braking than the vType's ``decel`` (SUMO was
     faster than commanded).
 ``speed_limit``
-    the lane's speed limit times the vehicle's speed factor, or the vType's ``maxSpeed``.
+    the lane's speed limit times the vehicle's speed factor (read once per vehicle), or the vType's
+    ``maxSpeed``.
+``leader_safe_speed``
+    the follow speed behind the leader (for Krauss: the safe speed with the vType's ``tau`` and
+    ``decel``).
 ``red_light``
     SUMO's stop speed (``vehicle.getStopSpeed``) before the controlled junction's stop line, less
     SUMO's stop offset (``jmStoplineGap``, 1 m by default), while the vehicle's link was red, yellow
@@ -31,9 +35,6 @@ bound found matched SUMO's speed to 1e-12 m/s.
     the stop speed before the stop line while the link was green (no foe let it pass) or green without
     priority or off (yielding), or an unexplained override on an internal lane of a junction (right of
     way inside it).
-``leader_safe_speed``
-    the follow speed behind the leader (for Krauss: the safe speed with the vType's ``tau`` and
-    ``decel``).
 ``other``
     none of these bounds equals the speed reached (e.g. a foe or a lane-change partner, a lower speed
     limit ahead, a stop).
@@ -48,7 +49,7 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Any, Iterator, NamedTuple
+from typing import Any, Iterable, Iterator, NamedTuple
 
 from controller.snapshot import Snapshot, SnapshotVehicle
 
@@ -66,7 +67,7 @@ LEADER_SAFE_SPEED = "leader_safe_speed"
 OTHER = "other"
 UNOBSERVED = "unobserved"
 #: every cause, in the order of precedence when several bounds explain the speed reached
-CAUSES = (ACCEL_LIMIT, DECEL_LIMIT, SPEED_LIMIT, RED_LIGHT, JUNCTION, LEADER_SAFE_SPEED, OTHER, UNOBSERVED)
+CAUSES = (ACCEL_LIMIT, DECEL_LIMIT, SPEED_LIMIT, LEADER_SAFE_SPEED, RED_LIGHT, JUNCTION, OTHER, UNOBSERVED)
 
 #: link states SUMO stops for as a red light with speedMode bit 4 (red, yellow, red-yellow)
 RED_STATES = frozenset("ryu")
@@ -102,6 +103,12 @@ class OverrideClassifier:
         self._types: dict[str, _TypeDynamics] = {}
         self._lane_speed: dict[str, float] = {}
         self._options: tuple[bool, float] | None = None
+        self._speed_factor: dict[str, float] = {}
+
+    def forget(self, vehicle_ids: Iterable[str]) -> None:
+        """Drop what is cached about vehicles that have left the simulation."""
+        for vid in vehicle_ids:
+            self._speed_factor.pop(vid, None)
 
     def _dynamics(self, type_id: str) -> _TypeDynamics:
         dyn = self._types.get(type_id)
@@ -174,13 +181,16 @@ class OverrideClassifier:
         lane_speed = self._lane_speed.get(v.lane)
         if lane_speed is None:
             lane_speed = self._lane_speed[v.lane] = float(sim.lane.getMaxSpeed(v.lane))
-        yield SPEED_LIMIT, min(dyn.max_speed_mps, lane_speed * float(sim.vehicle.getSpeedFactor(v.id))), False
-        stop = self._stop_line(v, prev, dyn)
-        if stop is not None:
-            yield stop
+        factor = self._speed_factor.get(v.id)
+        if factor is None:
+            factor = self._speed_factor[v.id] = float(sim.vehicle.getSpeedFactor(v.id))
+        yield SPEED_LIMIT, min(dyn.max_speed_mps, lane_speed * factor), False
         lead = self._leader_bound(v, prev)
         if lead is not None:
             yield LEADER_SAFE_SPEED, lead, True
+        stop = self._stop_line(v, prev, dyn)
+        if stop is not None:
+            yield stop
 
     def _stop_line(self, v: SnapshotVehicle, prev: Snapshot,
                    dyn: _TypeDynamics) -> tuple[str, float, bool] | None:
