@@ -43,9 +43,10 @@ OZ = "OZ"
 CZ = "CZ"
 MZ = "MZ"
 #: Distance past the stop line [m] up to which a vehicle stays observed for the fuel span (the recorder's
-#: ``fuel_akcelik_span_ml``: Akcelik fuel from CZ entry to this far past the line). 200 m: on the bundled
-#: intersection every method's vehicles are back near v* (13.9 m/s) by then after a stop at the line
-#: (about 100 m to regain speed at 1 m/s^2); 0 switches the span off.
+#: ``fuel_akcelik_span_ml``: Akcelik fuel from CZ entry to this far past the line). 200 m: a vehicle of the
+#: bundled scenario's vTypes (accel 3 m/s^2, 15 m/s limit) is back at speed about 40 m after a start at the
+#: line, and 200 m leaves room for a discharging queue and HDV dawdling (sigma 0.5) under every method;
+#: even at the paper's gentler 1 m/s^2 regaining v* = 13.9 m/s takes under 100 m. 0 switches the span off.
 FUEL_EXIT_DISTANCE_M = 200.0
 
 _VEHICLE_VARS = (tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_LANE_ID, tc.VAR_LANEPOSITION,
