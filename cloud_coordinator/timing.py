@@ -159,7 +159,8 @@ def platoon_green_timing(windows: "Sequence[tuple[float, float]]", now_s: float,
       approach from where it is; for the lead also the vehicle ahead plus a headway), nor, in a
       green that has not started yet, before the green's start plus ``start_margin_s``;
     * members cross at least one equilibrium headway time ``headway_time_s`` (d*/v*) apart;
-    * the last member must cross ``end_margin_s`` before the green ends;
+    * the last member must cross ``end_margin_s`` before the green ends (a negative margin lets
+      members cross that long into the yellow; the lead always arrives within the green);
     * a green that cannot take the whole platoon takes as many members as fit (at least the lead):
       the platoon is cut there and the rest waits for the next green;
     * a green the lead cannot reach at all is skipped.
@@ -175,7 +176,7 @@ def platoon_green_timing(windows: "Sequence[tuple[float, float]]", now_s: float,
     for k, (g, r) in enumerate(windows):
         start = max(earliest_s[0], g + (start_margin_s if g > now_s + 1e-9 else 0.0))
         deadline = r - end_margin_s
-        if start > deadline:
+        if start > min(r, deadline):    # the lead itself arrives within the green
             continue
         carried, t = 1, start
         while carried < members:

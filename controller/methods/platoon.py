@@ -170,15 +170,16 @@ class PlatoonMethod(Method):
         """Equilibrium headway time d*/v* [s]: members of a platoon cross this far apart."""
         gap_time = opts["ahead_gap_time_s"]
         self.ahead_gap_time_s = self.headway_time_s if gap_time is None else float(gap_time)
-        self.yellow_pass_s = self.headway_time_s
-        """A member is carried if it can cross up to one headway d*/v* after its green ends [s]. At
-        the yellow's onset SUMO lets a vehicle pass that cannot stop comfortably (at v*, within
-        v*^2 / 2b = 11.4 m); the rest is optimism that costs little: a carried member that does not
-        make it stops at the line as it would uncontrolled, while a member left out when it could
-        have crossed loses a whole cycle."""
+        self.yellow_pass_s = self.coordinator.v_star / (2.0 * abs(float(params.a_min_mps2)))
+        """A member may still cross this long after its green ends [s]: at v* it is within its
+        comfortable stopping distance v*^2 / 2b of the line at the yellow's onset, so SUMO lets it
+        pass (0.98 s with Table 1). Measured: one headway d*/v* (1.87 s) instead carried members
+        that SUMO then stopped at the yellow."""
         self.start_margin_s = float(opts["green_start_margin_s"])
         """The lead reaches the line no sooner than this after its green starts [s]."""
         self._tails: dict[str, PlatoonRecord] = {}
+        self._cut_from: dict[str, float] = {}
+        """Members left out of a platoon by a cut, with the end of the green they were cut from [s]."""
         self._lead_again_until: dict[str, float] = {}
         """Trailing CAVs of ended platoons that may lead the vehicles behind them, with the end of the
         green their platoon carried them in [s]."""
@@ -306,6 +307,12 @@ class PlatoonMethod(Method):
                 arrival = arrival_time(ahead.t_s, ahead.position_m, ahead.speed_mps)
                 earliest = max(earliest, arrival + self.ahead_gap_time_s)
         windows = list(info.windows)
+        after = self._cut_from.get(lead.id)
+        if after is not None:
+            # the rest of a cut platoon waits for a green after the one it was cut from
+            windows = [w for w in windows if w[0] >= after - 1e-6]
+            if not windows:
+                return None
         until = self._lead_again_until.get(lead.id)
         if until is not None:
             # a trailing CAV leading again keeps the green its platoon carried it in
@@ -362,6 +369,8 @@ class PlatoonMethod(Method):
             if lead.id in self._lead_again_until and carried < 2:
                 return False            # nobody behind it fits into its green: nothing to lead
             if members_cut > 0:
+                for vid in psnap.vehicle_ids[carried:]:
+                    self._cut_from[vid] = tail_deadline
                 psnap = self._cut(psnap, carried)
             warm = previous.plan.warm_start if previous is not None and previous.following else None
             plan = self.coordinator.plan(psnap, window, snap.time_s, warm_start=warm, ahead=ahead)
