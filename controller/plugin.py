@@ -54,8 +54,9 @@ class ControllerListener(traci.StepListener):
     blov: drive the HDVs in the OZ/CZ with BLOV (eq. 3-5).
     record: keep per-vehicle CZ records and green counts (:attr:`recorder`).
     trace: keep every resolved speed command (:attr:`actuator.trace`), for tests and analysis.
-    cz_lane_change_mode: SUMO laneChangeMode applied to every vehicle entering a CZ; the default 0
-        (no lane changes of their own, the paper's assumption 3) is the batch runs' default too.
+    cz_lane_change_mode: SUMO laneChangeMode applied to every vehicle entering a CZ; the default 1
+        (only the lane changes its route needs: the paper's assumption 3 forbids discretionary ones)
+        is the batch runs' default too.
         SUMO's default 1621 is restored when the vehicle leaves. None leaves lane changes alone.
     faults: fault injection settings (:mod:`controller.faults`), None for none.
     output_dir: folder for a method's own output files (e.g. ``plan_problems.jsonl`` of the
@@ -66,7 +67,7 @@ class ControllerListener(traci.StepListener):
                  params: Params | None = None, *, method_options: Mapping[str, Any] | None = None,
                  blov: bool = True, record: bool = True, neighbour_range_m: float = 150.0,
                  override_tol_mps: float = 1e-3, idle_speed_mps: float = 0.1, trace: bool = False,
-                 cz_lane_change_mode: int | None = 0,
+                 cz_lane_change_mode: int | None = 1,
                  faults: Mapping[str, Any] | None = None,
                  output_dir: str | Path | None = None) -> None:
         super().__init__()

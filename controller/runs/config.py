@@ -73,9 +73,11 @@ class RunConfig:
     """A commanded speed counts as overridden when the speed reached differs by more than this [m/s]."""
     idle_speed_mps: float = 0.1
     """Idling threshold [m/s]: time below it before the stop line counts as idling."""
-    cz_lane_change_mode: int | None = 0
-    """SUMO laneChangeMode for vehicles inside a CZ: 0 (default) = no lane changes of their own, the
-    paper's assumption 3 (lane changes only in the OZ), for every method alike; None = SUMO's default."""
+    cz_lane_change_mode: int | None = 1
+    """SUMO laneChangeMode for vehicles inside a CZ, for every method alike: 1 (default) = only the
+    lane changes a vehicle's route needs (the paper's assumption 3, no discretionary lane changes in
+    the CZ; 0 also forbids those and strands a vehicle in the wrong lane of a short approach with turn
+    lanes until SUMO teleports it); None = SUMO's default."""
     cz_length_m: float = 300.0
     """CZ length [m] when zones are derived for a user network."""
     oz_length_m: float = 500.0
