@@ -133,6 +133,10 @@ class Actuator:
         self.sim.vehicle.setSpeed(vehicle_id, -1.0)
         self._pending.pop(vehicle_id, None)
 
+    def set_colour(self, vehicle_id: str, rgba: tuple[int, int, int, int]) -> None:
+        """Colour a vehicle in sumo-gui (e.g. by its platoon role); no effect on the dynamics."""
+        self.sim.vehicle.setColor(vehicle_id, rgba)
+
     def set_lane_change_mode(self, vehicle_id: str, mode: int) -> None:
         """E.g. 0 to forbid lane changes inside the CZ, 1621 (SUMO's default) to allow them again."""
         self.sim.vehicle.setLaneChangeMode(vehicle_id, int(mode))

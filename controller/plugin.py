@@ -59,6 +59,8 @@ class ControllerListener(traci.StepListener):
         is the batch runs' default too.
         SUMO's default 1621 is restored when the vehicle leaves. None leaves lane changes alone.
     faults: fault injection settings (:mod:`controller.faults`), None for none.
+    colour_roles: colour vehicles by their platoon role (lead, guided, trailing, released) for
+        sumo-gui; batch runs with ``--gui`` turn it on.
     output_dir: folder for a method's own output files (e.g. ``plan_problems.jsonl`` of the
         platoon methods' ``record_problems`` option); None: such options are refused.
     """
@@ -69,8 +71,9 @@ class ControllerListener(traci.StepListener):
                  override_tol_mps: float = 1e-3, idle_speed_mps: float = 0.1, trace: bool = False,
                  cz_lane_change_mode: int | None = 1,
                  faults: Mapping[str, Any] | None = None,
-                 output_dir: str | Path | None = None) -> None:
+                 output_dir: str | Path | None = None, colour_roles: bool = False) -> None:
         super().__init__()
+        self.colour_roles = bool(colour_roles)
         self.output_dir = None if output_dir is None else Path(output_dir)
         self.sim = sim
         if isinstance(zones, (str, Path)):
@@ -111,7 +114,7 @@ class ControllerListener(traci.StepListener):
         tls = self.layout.tls_id
         context = MethodContext(self.params, self.layout, self.reader.step_length_s,
                                 lambda vid: vehicle_green_windows(self.sim, vid, tls),
-                                output_dir=self.output_dir)
+                                output_dir=self.output_dir, colour_roles=self.colour_roles)
         self.method.on_start(context)
         self._started = True
 

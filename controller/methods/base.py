@@ -58,6 +58,8 @@ class MethodContext:
     output_dir: Path | None = None
     """Folder of the run's outputs, for a method's own files (None when the plug-in runs in a
     user's loop without ``output_dir``)."""
+    colour_roles: bool = False
+    """Colour vehicles by what the method does with them (``--gui`` runs), for a user to watch."""
 
 
 class Method:

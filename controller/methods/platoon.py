@@ -50,6 +50,14 @@ PROBLEMS_FILE = "plan_problems.jsonl"
 #: actuator source tag of BLOV commands for guided CAVs
 GUIDED_CAV_SOURCE = "blov_guided_cav"
 
+#: sumo-gui colours (RGBA) of the platoon roles, with ``colour_roles`` (``--gui`` runs)
+ROLE_COLOURS: dict[str, tuple[int, int, int, int]] = {
+    "lead": (30, 110, 255, 255),        # blue
+    "guided": (255, 200, 0, 255),       # yellow
+    "trailing": (0, 200, 80, 255),      # green
+    "released": (170, 170, 170, 255),   # grey: the platoon ended, SUMO drives it again
+}
+
 
 @dataclass
 class PlatoonRecord:
@@ -177,6 +185,7 @@ class PlatoonMethod(Method):
         that SUMO then stopped at the yellow."""
         self.start_margin_s = float(opts["green_start_margin_s"])
         """The lead reaches the line no sooner than this after its green starts [s]."""
+        self._actuator: "Actuator | None" = None
         self._tails: dict[str, PlatoonRecord] = {}
         self._cut_from: dict[str, float] = {}
         """Members left out of a platoon by a cut, with the end of the green they were cut from [s]."""
@@ -438,6 +447,7 @@ class PlatoonMethod(Method):
         self.active[lead.id] = act
         for vid in members:
             self.member_of[vid] = lead.id
+        self._colour(act, snap)
         return True
 
     def _replan_trigger(self, snap: "Snapshot", lead: "SnapshotVehicle", act: _Active) -> str | None:
@@ -460,6 +470,17 @@ class PlatoonMethod(Method):
                     return cause
         return None
 
+    def _colour(self, act: _Active, snap: "Snapshot", role: str | None = None) -> None:
+        """Colour a platoon's members by role in sumo-gui (``colour_roles``; nothing otherwise)."""
+        if self.context is None or not self.context.colour_roles or self._actuator is None:
+            return
+        roles = [(act.lead_id, "lead"), *((g, "guided") for g in act.guided_ids)]
+        if act.trailing_id:
+            roles.append((act.trailing_id, "trailing"))
+        for vid, own in roles:
+            if vid in snap.vehicles:
+                self._actuator.set_colour(vid, ROLE_COLOURS[role or own])
+
     def _release_members(self, act: _Active, keep: set[str] = frozenset()) -> None:
         for vid, owner in list(self.member_of.items()):
             if owner == act.lead_id and vid not in keep:
@@ -467,6 +488,7 @@ class PlatoonMethod(Method):
 
     def _end(self, act: _Active, snap: "Snapshot", actuator: "Actuator", reason: str) -> None:
         act.record.end_reason = reason
+        self._colour(act, snap, "released")
         if act.record.tail_id and act.record.tail_cross_s is None:
             self._tails[act.record.tail_id] = act.record
         for vid in (act.lead_id, act.trailing_id, *act.guided_ids):
@@ -488,6 +510,7 @@ class PlatoonMethod(Method):
     def on_step(self, snap: "Snapshot", actuator: "Actuator") -> None:
         t = snap.time_s
         vehicles = snap.vehicles
+        self._actuator = actuator
         self._track(snap, actuator)
         self._track_tails(snap)
         # 1. platoons whose lead left the CZ, or lost members
