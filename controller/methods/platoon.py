@@ -299,9 +299,9 @@ class PlatoonMethod(Method):
         """(eq. 22 window, its start and end, members carried, tail deadline) for the platoon.
 
         ``platoon_timing`` "whole": :func:`cloud_coordinator.timing.platoon_green_timing` (the lead
-        arrives late enough for SUMO not to stop it at the red, early enough for the last member to
-        clear the green; a green that cannot take the whole platoon takes what fits). "lead": the
-        first green ending after the lead's earliest arrival, whatever the platoon behind it.
+        arrives early enough for the last member to clear the green; a green that cannot take the
+        whole platoon takes what fits; docs/methods.md). "lead": the first green ending after the
+        lead's earliest arrival, whatever the platoon behind it.
         """
         info = self.context.signal_windows(lead.id) if self.context is not None else None
         if info is None or not info.windows:
@@ -511,6 +511,9 @@ class PlatoonMethod(Method):
         t = snap.time_s
         vehicles = snap.vehicles
         self._actuator = actuator
+        for vid in snap.arrived:
+            self._cut_from.pop(vid, None)
+            self._lead_again_until.pop(vid, None)
         self._track(snap, actuator)
         self._track_tails(snap)
         # 1. platoons whose lead left the CZ, or lost members
