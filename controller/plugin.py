@@ -32,7 +32,7 @@ from controller.blov import BLOV_SOURCE, BlovDriver
 from controller.methods import Method, MethodContext, create_method
 from controller.recorder import Recorder
 from controller.signal import vehicle_green_windows
-from controller.snapshot import Snapshot, SnapshotReader, ZoneLayout
+from controller.snapshot import FUEL_EXIT_DISTANCE_M, Snapshot, SnapshotReader, ZoneLayout
 
 __all__ = ["ControllerListener", "SUMO_DEFAULT_LANE_CHANGE_MODE"]
 
@@ -59,6 +59,8 @@ class ControllerListener(traci.StepListener):
         is the batch runs' default too.
         SUMO's default 1621 is restored when the vehicle leaves. None leaves lane changes alone.
     faults: fault injection settings (:mod:`controller.faults`), None for none.
+    fuel_exit_distance_m: how far past the stop line [m] vehicles stay observed for the fuel over
+        the same work (0: no span).
     colour_roles: colour vehicles by their platoon role (lead, guided, trailing, released) for
         sumo-gui; batch runs with ``--gui`` turn it on.
     output_dir: folder for a method's own output files (e.g. ``plan_problems.jsonl`` of the
@@ -71,7 +73,8 @@ class ControllerListener(traci.StepListener):
                  override_tol_mps: float = 1e-3, idle_speed_mps: float = 0.1, trace: bool = False,
                  cz_lane_change_mode: int | None = 1,
                  faults: Mapping[str, Any] | None = None,
-                 output_dir: str | Path | None = None, colour_roles: bool = False) -> None:
+                 output_dir: str | Path | None = None, colour_roles: bool = False,
+                 fuel_exit_distance_m: float = FUEL_EXIT_DISTANCE_M) -> None:
         super().__init__()
         self.colour_roles = bool(colour_roles)
         self.output_dir = None if output_dir is None else Path(output_dir)
@@ -86,7 +89,7 @@ class ControllerListener(traci.StepListener):
         self.params = params or Params()
         self.method = method if isinstance(method, Method) else create_method(method, self.params,
                                                                               method_options)
-        self.reader = SnapshotReader(sim, layout, neighbour_range_m)
+        self.reader = SnapshotReader(sim, layout, neighbour_range_m, exit_span_m=fuel_exit_distance_m)
         self.actuator = Actuator(sim, override_tol_mps, trace=trace)
         self.blov = BlovDriver(self.params) if blov else None
         self.recorder: Recorder | None = None

@@ -78,6 +78,10 @@ class RunConfig:
     lane changes a vehicle's route needs (the paper's assumption 3, no discretionary lane changes in
     the CZ; 0 also forbids those and strands a vehicle in the wrong lane of a short approach with turn
     lanes until SUMO teleports it); None = SUMO's default."""
+    fuel_exit_distance_m: float = 200.0
+    """How far past the stop line [m] vehicles stay observed for the fuel over the same work
+    (vehicles.csv ``fuel_akcelik_span_ml``): far enough for every method to be back at speed; 0
+    switches the span off."""
     cz_length_m: float = 300.0
     """CZ length [m] when zones are derived for a user network."""
     oz_length_m: float = 500.0
@@ -109,6 +113,9 @@ class RunConfig:
             value = getattr(self, name)
             if not _is_number(value) or not math.isfinite(value) or value <= 0:
                 raise bad(name, "expected a finite number > 0")
+        if (not _is_number(self.fuel_exit_distance_m) or not math.isfinite(self.fuel_exit_distance_m)
+                or self.fuel_exit_distance_m < 0):
+            raise bad("fuel_exit_distance_m", "expected a finite number >= 0")
         if self.step_length_s < MIN_STEP_LENGTH_S:
             raise bad("step_length_s",
                       f"expected at least {MIN_STEP_LENGTH_S:g} s (SUMO's minimum step length)")
@@ -165,7 +172,7 @@ def _is_number(value: Any) -> bool:
 
 _INT_FIELDS = {"seed"}
 _FLOAT_FIELDS = {"end_s", "step_length_s", "mpr", "neighbour_range_m", "override_tol_mps",
-                 "idle_speed_mps", "cz_length_m", "oz_length_m"}
+                 "idle_speed_mps", "cz_length_m", "oz_length_m", "fuel_exit_distance_m"}
 
 
 def config_from_mapping(values: Mapping[str, Any], source: str, **fixed: Any) -> RunConfig:
