@@ -59,6 +59,8 @@ class Actuator:
         self.classifier = OverrideClassifier(sim, self.tol_mps)
         self._pending: dict[str, tuple[float, str]] = {}     # vid -> (commanded, source)
         self._moded: set[str] = set()
+        self.holder: dict[str, str] = {}
+        """vehicle id -> source of its standing speed command (SUMO keeps a setSpeed until released)."""
         self._snapshot: Snapshot | None = None
         self.last_overridden: set[str] = set()
         """Vehicles whose command of the previous step SUMO overrode (as of the last :meth:`bind`)."""
@@ -99,6 +101,7 @@ class Actuator:
         self.last_override_causes = causes_now
         for vid in snapshot.arrived:
             self._moded.discard(vid)
+            self.holder.pop(vid, None)
         if snapshot.arrived:
             self.classifier.forget(snapshot.arrived)
         self._snapshot = snapshot
@@ -110,6 +113,7 @@ class Actuator:
             self._moded.add(vehicle_id)
         self.sim.vehicle.setSpeed(vehicle_id, speed_mps)
         self._pending[vehicle_id] = (float(speed_mps), source)
+        self.holder[vehicle_id] = source
         self.commands[source] += 1
         self.commands_by_vehicle[vehicle_id] += 1
 
@@ -119,12 +123,14 @@ class Actuator:
         set_speed = self.sim.vehicle.setSpeed
         pending = self._pending
         per_vehicle = self.commands_by_vehicle
+        holder = self.holder
         for vid, v in zip(vehicle_ids, speeds_mps):
             if vid not in moded:
                 self.sim.vehicle.setSpeedMode(vid, SAFE_SPEED_MODE)
                 moded.add(vid)
             set_speed(vid, v)
             pending[vid] = (v, source)
+            holder[vid] = source
             per_vehicle[vid] = per_vehicle.get(vid, 0) + 1
         self.commands[source] += len(vehicle_ids)
 
@@ -132,6 +138,7 @@ class Actuator:
         """Hand the vehicle back to SUMO's car-following model."""
         self.sim.vehicle.setSpeed(vehicle_id, -1.0)
         self._pending.pop(vehicle_id, None)
+        self.holder.pop(vehicle_id, None)
 
     def set_colour(self, vehicle_id: str, rgba: tuple[int, int, int, int]) -> None:
         """Colour a vehicle in sumo-gui (e.g. by its platoon role); no effect on the dynamics."""

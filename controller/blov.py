@@ -10,8 +10,9 @@ module only rebuilds its inputs from SUMO and applies its output:
   under speedMode 31 so SUMO's safety checks stay on; the actuator counts the steps where SUMO's checks
   changed the result (an override).
 
-Vehicles under BLOV: HDVs in an OZ or CZ of the controlled junction. When an HDV leaves them (into the
-junction) it is released to SUMO's car-following model (setSpeed -1).
+Vehicles under BLOV: HDVs in an OZ or CZ of the controlled junction, and with the run option
+``blov_uncommanded_cavs`` also the CAVs there that the method holds no speed command for. When a vehicle
+leaves them (into the junction) it is released to SUMO's car-following model (setSpeed -1).
 """
 
 from __future__ import annotations
@@ -68,40 +69,69 @@ def blov_speed_commands(speed_mps: np.ndarray, headway_front_m: np.ndarray, head
 
 
 class BlovDriver:
-    """Applies the BLOV step to the HDVs in the OZ/CZ each simulation step."""
+    """Applies the BLOV step to the vehicles in the OZ/CZ each simulation step.
 
-    def __init__(self, params: Params, zones: tuple[str, ...] = ("OZ", "CZ")) -> None:
+    :meth:`step` drives the HDVs (``hdvs``); :meth:`step_cavs`, called after the method's hooks, drives
+    the CAVs the method holds no speed command for (``cavs``: the run option ``blov_uncommanded_cavs``).
+    """
+
+    def __init__(self, params: Params, zones: tuple[str, ...] = ("OZ", "CZ"), *, hdvs: bool = True,
+                 cavs: bool = False) -> None:
         self.params = params
         self.zones = frozenset(zones)
+        self.hdvs = bool(hdvs)
+        self.cavs = bool(cavs)
         self._controlled: set[str] = set()
+        self._controlled_cavs: set[str] = set()
+        self.cav_commands = 0
+        """BLOV commands given to CAVs (:meth:`step_cavs`), also counted under ``blov``."""
         self.last_accel: dict[str, float] = {}
         """BLOV acceleration computed in the last step, per vehicle id (for checks and traces)."""
 
     @property
     def controlled(self) -> frozenset[str]:
-        return frozenset(self._controlled)
+        return frozenset(self._controlled | self._controlled_cavs)
 
     def step(self, snapshot: "Snapshot", actuator: "Actuator") -> None:
-        zones = self.zones
-        ids: list[str] = []
-        speeds: list[float] = []
-        front: list[float] = []
-        back: list[float] = []
-        for v in snapshot.vehicles.values():
-            if v.kind == "HDV" and v.zone in zones:
-                ids.append(v.id)
-                speeds.append(v.speed_mps)
-                front.append(v.headway_front_m)
-                back.append(v.headway_back_m)
-        now = set(ids)
-        for vid in self._controlled - now:
-            if vid in snapshot.vehicles:
-                actuator.release(vid)
-        self._controlled = now
-        if not ids:
-            self.last_accel = {}
+        """The HDVs' BLOV step (nothing unless ``hdvs``)."""
+        self.last_accel = {}
+        if not self.hdvs:
             return
-        accel, command = blov_speed_commands(np.array(speeds), np.array(front), np.array(back),
+        zones = self.zones
+        chosen = [v for v in snapshot.vehicles.values() if v.kind == "HDV" and v.zone in zones]
+        self._controlled = self._drive(snapshot, actuator, chosen, self._controlled, None)
+
+    def step_cavs(self, snapshot: "Snapshot", actuator: "Actuator") -> None:
+        """BLOV for the CAVs in the OZ/CZ without a standing command of another source.
+
+        Call after the method's hooks of the step: a CAV the method commanded in this step, or holds
+        a command for from an earlier one (SUMO keeps a setSpeed until it is released), is left to the
+        method, so no command is counted twice. A CAV that BLOV drove and that left the zones is
+        released to SUMO, unless another source has taken it over.
+        """
+        if not self.cavs:
+            return
+        zones = self.zones
+        holder = actuator.holder
+        chosen = [v for v in snapshot.vehicles.values()
+                  if v.kind == "CAV" and v.zone in zones and holder.get(v.id, BLOV_SOURCE) == BLOV_SOURCE]
+        before = actuator.commands[BLOV_SOURCE]
+        self._controlled_cavs = self._drive(snapshot, actuator, chosen, self._controlled_cavs, holder)
+        self.cav_commands += actuator.commands[BLOV_SOURCE] - before
+
+    def _drive(self, snapshot: "Snapshot", actuator: "Actuator", chosen: list, previous: set[str],
+               holder: dict[str, str] | None) -> set[str]:
+        now = {v.id for v in chosen}
+        for vid in previous - now:
+            if vid in snapshot.vehicles and (holder is None or holder.get(vid) == BLOV_SOURCE):
+                actuator.release(vid)
+        if not chosen:
+            return now
+        accel, command = blov_speed_commands(np.array([v.speed_mps for v in chosen]),
+                                             np.array([v.headway_front_m for v in chosen]),
+                                             np.array([v.headway_back_m for v in chosen]),
                                              self.params, snapshot.step_length_s)
+        ids = [v.id for v in chosen]
         actuator.command_speeds(ids, command.tolist(), BLOV_SOURCE)
-        self.last_accel = dict(zip(ids, accel.tolist()))
+        self.last_accel.update(zip(ids, accel.tolist()))
+        return now

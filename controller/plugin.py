@@ -52,6 +52,9 @@ class ControllerListener(traci.StepListener):
     method: a registry name (``"none"``) or a :class:`Method` instance.
     params: model parameters (Table 1 defaults).
     blov: drive the HDVs in the OZ/CZ with BLOV (eq. 3-5).
+    blov_uncommanded_cavs: also drive with BLOV, after the method's hooks of each step, every CAV in
+        the OZ/CZ that the method holds no speed command for (never commanded, or released); counted
+        under ``blov`` (and ``blov_cav_commands``), never twice in a step.
     record: keep per-vehicle CZ records and green counts (:attr:`recorder`).
     trace: keep every resolved speed command (:attr:`actuator.trace`), for tests and analysis.
     cz_lane_change_mode: SUMO laneChangeMode applied to every vehicle entering a CZ; the default 1
@@ -74,7 +77,8 @@ class ControllerListener(traci.StepListener):
                  cz_lane_change_mode: int | None = 1,
                  faults: Mapping[str, Any] | None = None,
                  output_dir: str | Path | None = None, colour_roles: bool = False,
-                 fuel_exit_distance_m: float = FUEL_EXIT_DISTANCE_M) -> None:
+                 fuel_exit_distance_m: float = FUEL_EXIT_DISTANCE_M,
+                 blov_uncommanded_cavs: bool = False) -> None:
         super().__init__()
         self.colour_roles = bool(colour_roles)
         self.output_dir = None if output_dir is None else Path(output_dir)
@@ -91,7 +95,9 @@ class ControllerListener(traci.StepListener):
                                                                               method_options)
         self.reader = SnapshotReader(sim, layout, neighbour_range_m, exit_span_m=fuel_exit_distance_m)
         self.actuator = Actuator(sim, override_tol_mps, trace=trace)
-        self.blov = BlovDriver(self.params) if blov else None
+        self.blov_uncommanded_cavs = bool(blov_uncommanded_cavs)
+        self.blov = (BlovDriver(self.params, hdvs=bool(blov), cavs=self.blov_uncommanded_cavs)
+                     if blov or blov_uncommanded_cavs else None)
         self.recorder: Recorder | None = None
         self._record = record
         self._idle_speed = idle_speed_mps
@@ -146,6 +152,8 @@ class ControllerListener(traci.StepListener):
             self._next_control_s = snap.time_s + period if period else -math.inf
         if self.faults is not None:
             self.faults.apply(snap, self.actuator, method)
+        if self.blov is not None:
+            self.blov.step_cavs(snap, self.actuator)     # after every other source's commands
         return True
 
     def faults_summary(self) -> dict[str, Any]:
@@ -172,6 +180,9 @@ class ControllerListener(traci.StepListener):
         s = self.actuator.summary()
         blov_cmd = s["commands"].get(BLOV_SOURCE, 0)
         blov_ovr = s["overrides"].get(BLOV_SOURCE, 0)
-        return {"steps": self.steps, "method": self.method.name, **s,
-                "blov_commands": blov_cmd, "blov_overrides": blov_ovr,
-                "blov_override_share": blov_ovr / blov_cmd if blov_cmd else 0.0}
+        out = {"steps": self.steps, "method": self.method.name, **s,
+               "blov_commands": blov_cmd, "blov_overrides": blov_ovr,
+               "blov_override_share": blov_ovr / blov_cmd if blov_cmd else 0.0}
+        if self.blov_uncommanded_cavs:
+            out["blov_cav_commands"] = self.blov.cav_commands if self.blov is not None else 0
+        return out

@@ -67,6 +67,15 @@ class RunConfig:
     """Write SUMO's fcd-output (large)."""
     blov: bool = True
     """Drive HDVs on the approaches (OZ and CZ) with BLOV (eq. 3-5); False leaves them to SUMO."""
+    blov_uncommanded_cavs: bool = False
+    """Also drive with BLOV every CAV in the OZ/CZ that the method holds no speed command for in a
+    step (never commanded, or released): under ``none`` every vehicle on the approaches drives BLOV,
+    under ``1+n`` also the unplanned last CAV, under ``1+n+1`` the released and not-yet-planned CAVs,
+    so every vehicle a method does not command drives the same model under every method. False
+    (default): such CAVs drive SUMO's own car-following model. A CAV the method commands is never
+    also a BLOV command in that step (metrics.json ``control.blov_cav_commands`` counts the CAVs'
+    BLOV commands, part of ``blov_commands``). Not with ``glosa``, whose CAVs follow SUMO's GLOSA
+    device rather than commands (BLOV would replace it)."""
     neighbour_range_m: float = 150.0
     """Leader/follower look-up range [m]; beyond it a neighbour counts as absent (free-road limit)."""
     override_tol_mps: float = 1e-3
@@ -126,7 +135,7 @@ class RunConfig:
             raise bad("end_s", f"expected at most {MAX_END_S:g} s (SUMO's time range: int64 milliseconds)")
         if self.mpr is not None and (not _is_number(self.mpr) or not 0.0 <= self.mpr <= 1.0):
             raise bad("mpr", "expected a number in [0, 1] or null")
-        for name in ("fcd", "blov", "use_traci", "gui"):
+        for name in ("fcd", "blov", "blov_uncommanded_cavs", "use_traci", "gui"):
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "expected true or false")
         if self.cz_lane_change_mode is not None and (
@@ -146,6 +155,9 @@ class RunConfig:
         object.__setattr__(self, "faults", dict(self.faults))
         parse_faults(self.faults, "RunConfig.faults")
         get_method(self.method)
+        if self.blov_uncommanded_cavs and self.method == "glosa":
+            raise bad("blov_uncommanded_cavs", "cannot be true with method 'glosa' (its CAVs follow SUMO's "
+                      "GLOSA device, not commands; BLOV would replace it)")
 
     def replace(self, **changes: Any) -> "RunConfig":
         """A validated copy with some fields changed."""

@@ -174,7 +174,8 @@ def _simulate(config: RunConfig, prep: PreparedScenario, cmd: list[str], work_di
             blov=config.blov, neighbour_range_m=config.neighbour_range_m,
             override_tol_mps=config.override_tol_mps, idle_speed_mps=config.idle_speed_mps, trace=trace,
             cz_lane_change_mode=config.cz_lane_change_mode, faults=config.faults, output_dir=work_dir,
-            colour_roles=config.gui, fuel_exit_distance_m=config.fuel_exit_distance_m)
+            colour_roles=config.gui, fuel_exit_distance_m=config.fuel_exit_distance_m,
+            blov_uncommanded_cavs=config.blov_uncommanded_cavs)
         sim.addStepListener(listener)
         end = config.end_s if config.end_s is not None else math.inf
         eps = 1e-6
