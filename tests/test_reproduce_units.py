@@ -162,3 +162,71 @@ def test_script_reanalyse_bad_experiment_json_is_one_line_exit_2(tmp_path, text,
     if key is not None:
         assert f"field '{key}'" in line
     assert sorted(p.name for p in path.parent.iterdir()) == ["experiment.json"]   # nothing written
+
+
+# ------------------------------------------------------------------ the paper's case, the sweep, the rows
+
+from controller.analysis.paper.plan import (ABLATIONS, PAPER_PHASE_S, VARIANTS, plan_jobs,  # noqa: E402
+                                            variant_slug)
+
+
+def test_variant_slugs_are_distinct_folder_names():
+    slugs = [variant_slug(v.label) for v in VARIANTS]
+    assert len(set(slugs)) == len(slugs)
+    assert variant_slug("1+n (plant p)") == "1+n_plant_p"
+    assert all("/" not in s and " " not in s for s in slugs)
+
+
+def test_plan_runs_every_row_at_every_phase_with_fair_cavs(tmp_path):
+    sizes = ExperimentSizes.full(sweep_phases_s=(0.0, 45.0, 60.0), parts=("table2", "sweep"))
+    jobs = plan_jobs(tmp_path, sizes, build_files=False)
+    rows = [v.label for v in VARIANTS]
+    assert len(jobs) == 3 * len(rows) * len(sizes.seeds)          # the paper's 45 s is not run twice
+    by = {(j.key["phase_s"], j.key["method"], j.key["seed"]): j for j in jobs}
+    assert len(by) == len(jobs)
+    assert {j.group for j in jobs if j.key["phase_s"] == PAPER_PHASE_S} == {"table2"}
+    assert {j.group for j in jobs if j.key["phase_s"] != PAPER_PHASE_S} == {"sweep"}
+    assert len({j.folder for j in jobs}) == len(jobs)              # ablations do not share a folder
+    for j in jobs:
+        cfg = j.spec.config
+        assert cfg.blov_uncommanded_cavs is True
+        variant = next(v for v in VARIANTS if v.label == j.key["method"])
+        assert cfg.method == variant.method
+        for k, v in variant.options.items():
+            assert cfg.method_options[k] == v
+    # the same demand file for every row of a phase and seed
+    for phase in (0.0, 45.0, 60.0):
+        demands = {by[(phase, r, 1)].spec.config.demand for r in rows}
+        assert len(demands) == 1 and f"_ph{phase:g}_" in demands.pop()
+    assert {a.label for a in ABLATIONS} <= set(rows)
+
+
+def test_demand_starts_at_the_phase(tmp_path):
+    sizes = ExperimentSizes.quick_sizes(parts=("table2", "sweep"), sweep_phases_s=(20.0,))
+    jobs = plan_jobs(tmp_path, sizes)
+    import xml.etree.ElementTree as ET
+    for phase in (20.0, PAPER_PHASE_S):
+        j = next(j for j in jobs if j.key["phase_s"] == phase)
+        departs = [float(v.get("depart")) for v in ET.parse(j.spec.config.demand).getroot().iter("vehicle")]
+        assert min(departs) == pytest.approx(phase)
+
+
+@pytest.mark.parametrize("change, name", [
+    ({"sweep_phases_s": (-5.0,)}, "sweep_phases_s"), ({"sweep_phases_s": ()}, "sweep_phases_s"),
+    ({"variants": ("none", "1+n")}, "variants"), ({"variants": ("none", "1+n", "1+n+1", "x")}, "variants"),
+    ({"paper_phase_s": math.inf}, "paper_phase_s"),
+])
+def test_sweep_fields_are_checked(change, name):
+    with pytest.raises(ConfigError, match=f"^({name}|--phases|--variants): "):
+        ExperimentSizes.full(**change).validate()
+
+
+def test_signal_at_entry():
+    from controller.analysis.paper.analyse import signal_at
+    from sumo_scenarios import scenario_path
+    from sumo_scenarios.signal_program import read_signal_program
+    cfg = Path(scenario_path("intersection"))
+    prog = read_signal_program(cfg.with_name(cfg.stem + ".net.xml"), "C")
+    assert signal_at(prog, 45.0) == {"colour": "r", "s_to_green": 25.0, "green_left_s": 0.0}
+    assert signal_at(prog, 10.0) == {"colour": "G", "s_to_green": 0.0, "green_left_s": 20.0}
+    assert signal_at(prog, 31.0)["colour"] == "y"

@@ -24,7 +24,7 @@ from sumo_scenarios import scenario_path
 from sumo_scenarios.signal_program import SignalProgram, read_signal_program
 from sumo_scenarios.sumocfg import cfg_inputs
 
-from .plan import CONTROLLED, METHODS, ExperimentSizes, Job
+from .plan import CONTROLLED, FAIR_FIELD, METHODS, ExperimentSizes, Job
 
 __all__ = ["APPROACH_LANE", "PAPER", "PLATOON_ID", "Analysis", "analyse", "platoon_vehicle", "run_table_means"]
 
@@ -62,9 +62,16 @@ def _nanmean(values: Iterable[float]) -> float:
     return float(sum(vals) / len(vals)) if vals else math.nan
 
 
-def run_table_means(rows: Sequence[Mapping[str, Any]]) -> dict[str, float]:
-    """Table 2/3 figures of one run: means over the platoon vehicles (ids p<k>_N_<ii>)."""
+def run_table_means(rows: Sequence[Mapping[str, Any]], stops: Mapping[str, float] | None = None
+                    ) -> dict[str, float]:
+    """Table 2/3 figures of one run: means over the platoon vehicles (ids p<k>_N_<ii>). ``stops``:
+    SUMO's stop count per vehicle (tripinfo ``waitingCount``), else the ``stops`` mean is NaN.
+
+    The same-work quantities (``fuel_span_l``, ``span_time_s``) are means over the platoon vehicles
+    that drove the whole span (``span_vehicles`` of them)."""
     veh = [r for r in rows if platoon_vehicle(r["id"]) is not None]
+    span = [r for r in veh if math.isfinite(r.get("fuel_akcelik_span_ml", math.nan))]
+    stops = stops or {}
     return {
         "travel_time_s": _nanmean(r["cz_travel_time_s"] for r in veh),
         "headway_m": _nanmean(r["mean_headway_cz_m"] for r in veh),
@@ -73,7 +80,45 @@ def run_table_means(rows: Sequence[Mapping[str, Any]]) -> dict[str, float]:
         "fuel_sumo_g": _nanmean(r["fuel_sumo_mg"] / 1000.0 for r in veh),
         "vehicles": float(len(veh)),
         "stopped_share": _nanmean(1.0 if r["idle_time_s"] > 0 else 0.0 for r in veh),
+        "stops": _nanmean(stops.get(r["id"], math.nan) for r in veh),
+        "fuel_span_l": _nanmean(r["fuel_akcelik_span_ml"] / 1000.0 for r in span),
+        "span_time_s": _nanmean(r.get("span_travel_time_s", math.nan) for r in span),
+        "span_vehicles": float(len(span)),
     }
+
+
+def tripinfo_stops(path: Path) -> dict[str, float]:
+    """SUMO's stop count of each vehicle (tripinfo ``waitingCount``: how often its speed fell below
+    0.1 m/s, over the whole trip)."""
+    out: dict[str, float] = {}
+    try:
+        for _ev, el in ET.iterparse(str(path), events=("end",)):
+            if el.tag == "tripinfo":
+                out[el.get("id", "")] = float(el.get("waitingCount", "nan"))
+                el.clear()
+    except (OSError, ET.ParseError) as exc:
+        raise OutputError(f"{path}: cannot read SUMO tripinfo-output ({exc})") from None
+    return out
+
+
+def _read_run(folder: Path) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, float]]:
+    """vehicles.csv rows, metrics.json and the stop counts of one run folder."""
+    rows = read_vehicles_csv(folder / "vehicles.csv")
+    metrics = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
+    trip = folder / "tripinfo.xml"
+    return rows, metrics, (tripinfo_stops(trip) if trip.is_file() else {})
+
+
+#: the quantities of Table 2's same-meaning block and of the phase sweep: key -> (label, unit)
+SAME_QUANTITIES: dict[str, tuple[str, str]] = {
+    "travel_time_s": ("CZ time", "s"),
+    "idling_s": ("idling", "s"),
+    "stops": ("stops per vehicle", ""),
+    "stopped_share": ("share stopped", ""),
+    "fuel_l": ("Akcelik fuel, CZ only", "L"),
+    "fuel_span_l": ("Akcelik fuel, CZ + span", "L"),
+    "span_time_s": ("time over CZ + span", "s"),
+}
 
 
 def _spread(values: Sequence[float]) -> dict[str, Any]:
@@ -229,22 +274,28 @@ def analyse(root: Path, sizes: ExperimentSizes, jobs: Sequence[Job], results: Ma
     js["failed_runs"] = [{"run": str(j.folder.relative_to(root)), "error": results[j].error}
                          for j in jobs if not results[j].ok]
 
-    # ---- Table 2 / Table 3 ----
+    # ---- Table 2 / Table 3: the paper's arrival case, every row ----
+    labels = list(sizes.variants)
+    controlled = [m for m in labels if m != "none"]
+    js["variants"] = {v.label: {"method": v.method, "method_options": dict(v.options)}
+                      for v in sizes.variant_rows()}
+    js["paper_phase_s"] = sizes.paper_phase_s
     t2: dict[str, Any] = {}
     t2_spread: dict[str, Any] = {}
+    t2_same: dict[str, Any] = {}
     t3: dict[str, Any] = {}
     runs_list: dict[str, list[str]] = {}
-    per_vehicle: dict[str, dict[int, list[float]]] = {}
     solver: dict[str, Any] = {}
     safety: dict[str, Any] = {}
     red_split: dict[str, Any] = {}
+    fair_flags: list[Any] = []
     none_idle: dict[tuple[int, int], float] = {}
     for job in _ok(jobs, results, group="table2", method="none"):
         for r in read_vehicles_csv(job.folder / "vehicles.csv"):
             pv = platoon_vehicle(r["id"])
             if pv is not None and pv[1] == 0:
                 none_idle[(job.key["seed"], pv[0])] = r["idle_time_s"]
-    for method in METHODS:
+    for method in labels:
         ok = _ok(jobs, results, group="table2", method=method)
         runs_list[method] = [str(j.folder.relative_to(root)) for j in ok]
         per_seed = []
@@ -253,9 +304,9 @@ def analyse(root: Path, sizes: ExperimentSizes, jobs: Sequence[Job], results: Ma
         split = {"lead_stopped_under_none": [], "lead_not_stopped_under_none": []}
         split_idle = {"lead_stopped_under_none": [], "lead_not_stopped_under_none": []}
         for job in ok:
-            rows = read_vehicles_csv(job.folder / "vehicles.csv")
-            per_seed.append(run_table_means(rows))
-            metrics.append(json.loads((job.folder / "metrics.json").read_text(encoding="utf-8")))
+            rows, m_json, stops = _read_run(job.folder)
+            per_seed.append(run_table_means(rows, stops))
+            metrics.append(m_json)
             for r in rows:
                 pv = platoon_vehicle(r["id"])
                 if pv is None:
@@ -267,32 +318,50 @@ def analyse(root: Path, sizes: ExperimentSizes, jobs: Sequence[Job], results: Ma
                     split[cls].append(r["cz_travel_time_s"])
                     split_idle[cls].append(r["idle_time_s"])
         spreads = {k: _spread([s[k] for s in per_seed]) for k in
-                   ("travel_time_s", "headway_m", "idling_s", "fuel_l", "fuel_sumo_g", "stopped_share")}
+                   ("travel_time_s", "headway_m", "idling_s", "fuel_l", "fuel_sumo_g", "stopped_share",
+                    "stops", "fuel_span_l", "span_time_s", "span_vehicles")}
         t2[method] = {k: spreads[k]["mean"] for k in ("travel_time_s", "headway_m", "idling_s")}
         t2_spread[method] = {k: spreads[k] for k in ("travel_time_s", "headway_m", "idling_s", "stopped_share")}
+        t2_same[method] = {k: spreads[k] for k in (*SAME_QUANTITIES, "span_vehicles")}
         red_split[method] = {k: {"travel_time_s": _r(_nanmean(v)) if v else None,
                                  "idling_s": _r(_nanmean(split_idle[k])) if split_idle[k] else None,
                                  "stopped_vehicles": sum(1 for x in split_idle[k] if x > 0),
                                  "vehicles": len(v)}
                              for k, v in split.items()}
         t3[method] = {"fuel_l_mean": spreads["fuel_l"]["mean"], "fuel_l": spreads["fuel_l"],
+                      "fuel_span_l": spreads["fuel_span_l"],
                       "fuel_sumo_hbefa_g_mean": spreads["fuel_sumo_g"]["mean"],
                       "fuel_sumo_hbefa_g": spreads["fuel_sumo_g"],
                       "per_vehicle_l": [_r(_nanmean(pv_fuel[i])) if i in pv_fuel else None
                                         for i in range(sizes.size)]}
-        per_vehicle[method] = pv_fuel
         if metrics:
             safety[method] = _safety(metrics)
             if method != "none":
                 solver[method] = _solver_stats(metrics)
     js["table2"] = t2
     js["table2_spread"] = t2_spread
+    js["table2_same_quantities"] = t2_same
     js["table2_by_arrival"] = red_split
-    js["table3"] = {m: t3[m] for m in CONTROLLED}
+    js["table3"] = {m: t3[m] for m in controlled}
     js["table3_none"] = t3["none"]
     js["runs"] = {"table2": runs_list}
     js["solver"] = solver
     js["safety"] = safety
+
+    # ---- the phase sweep ----
+    if "sweep" in sizes.parts:
+        js["phase_sweep"] = _phase_sweep(root, sizes, jobs, results, an)
+
+    # ---- fair experiments: read from the runs, not from the plan ----
+    for j in jobs:
+        if results[j].ok and (j.folder / "metrics.json").is_file():
+            cfg = json.loads((j.folder / "metrics.json").read_text(encoding="utf-8")).get("config") or {}
+            fair_flags.append(cfg.get(FAIR_FIELD))
+    values = sorted({str(v) for v in fair_flags})
+    js["fair"] = {"field": FAIR_FIELD, "runs": len(fair_flags),
+                  "on_in_runs": sum(1 for v in fair_flags if v is True),
+                  "all_on": bool(fair_flags) and all(v is True for v in fair_flags),
+                  "values_seen": values}
 
     # ---- Figs. 5 and 7 ----
     _fig5_fig7(sizes, jobs, results, an)
@@ -329,6 +398,62 @@ def analyse(root: Path, sizes: ExperimentSizes, jobs: Sequence[Job], results: Ma
     if "fig10" in sizes.parts:
         _fig10(sizes, jobs, results, an)
     return an
+
+
+def _phase_sweep(root: Path, sizes: ExperimentSizes, jobs: Sequence[Job], results: Mapping[Job, RunResult],
+                 an: Analysis) -> dict[str, Any]:
+    """Per row and arrival phase: the same-meaning quantities, mean over seeds with min/max and the
+    population std over seeds; and the mean over phases of the seed means (over the phases every row
+    has)."""
+    phases = list(sizes.all_phases())
+    program: SignalProgram | None = None
+    by_row: dict[str, Any] = {}
+    runs: dict[str, list[str]] = {}
+    for method in sizes.variants:
+        rows_out = []
+        runs[method] = []
+        for phase in phases:
+            per_seed = []
+            for job in jobs:
+                if job.key.get("phase_s") != phase or job.key.get("method") != method or not results[job].ok:
+                    continue
+                rows, m_json, stops = _read_run(job.folder)
+                if program is None:
+                    program = _signal_program(job.folder, job.spec.config.scenario)
+                per_seed.append({**run_table_means(rows, stops),
+                                 "safety": {k: int(m_json["safety"].get(k, 0)) for k in
+                                            ("collisions", "emergency_braking", "teleports")}})
+                runs[method].append(str(job.folder.relative_to(root)))
+            entry: dict[str, Any] = {"phase_s": phase, "seeds": len(per_seed)}
+            for k in (*SAME_QUANTITIES, "headway_m", "span_vehicles"):
+                entry[k] = _spread([q[k] for q in per_seed])
+            entry["safety"] = {k: sum(q["safety"][k] for q in per_seed)
+                               for k in ("collisions", "emergency_braking", "teleports")}
+            rows_out.append(entry)
+        by_row[method] = rows_out
+    complete = [i for i, ph in enumerate(phases)
+                if all(by_row[m][i]["seeds"] > 0 for m in sizes.variants)]
+    mean_over = {}
+    for method in sizes.variants:
+        mean_over[method] = {k: _r(_nanmean(by_row[method][i][k]["mean"] for i in complete
+                                            if by_row[method][i][k]["mean"] is not None))
+                             if complete else None for k in SAME_QUANTITIES}
+    signal = [signal_at(program, ph) for ph in phases] if program is not None else [None] * len(phases)
+    an.plots["sweep"] = {"phases": phases, "by_row": by_row, "signal": signal}
+    return {"phases_s": phases, "signal_at_cz_entry": signal, "paper_phase_s": sizes.paper_phase_s,
+            "seeds": list(sizes.seeds), "spread": "over seeds: mean, min, max and population std (std)",
+            "phases_in_mean": [phases[i] for i in complete], "by_phase": by_row, "mean_over_phases": mean_over,
+            "runs": runs}
+
+
+def signal_at(program: SignalProgram, t: float) -> dict[str, Any]:
+    """The approach's signal when the lead enters the CZ at ``t``: its colour, the seconds until the
+    next green starts (0 while green) and the seconds of green left (0 unless green) [s]."""
+    iv = program.intervals(APPROACH_LANE, t, t + 2 * program.cycle_s)
+    colour = iv[0][2] if iv else "r"
+    green_left = (iv[0][1] - t) if colour == "G" else 0.0
+    to_green = 0.0 if colour == "G" else next((a - t for a, _b, c in iv if c == "G"), math.nan)
+    return {"colour": colour, "s_to_green": _r(to_green), "green_left_s": _r(green_left)}
 
 
 def _choose_platoon(jobs, results, sizes) -> int | None:

@@ -11,7 +11,7 @@ import numpy as np
 from .analyse import APPROACH_LANE, PAPER, Analysis
 from .plan import CONTROLLED, METHODS, ExperimentSizes
 
-__all__ = ["draw_figures", "fig6_figure", "table_figure"]
+__all__ = ["draw_figures", "fig6_figure", "sweep_figure", "table_figure"]
 
 #: Fig. 10's colour of vehicles 3, 6, 9 (indices 2, 5, 8)
 _FIG10_COLOURS = {2: "gold", 5: "green", 8: "red"}
@@ -45,6 +45,8 @@ def draw_figures(root: Path, sizes: ExperimentSizes, an: Analysis) -> None:
         an.figures["fig10"] = _fig10(root, sizes, an.plots["fig10"])
     fig6_figure(root, an)
     table_figure(root, an)
+    if "sweep" in an.plots:
+        an.figures["sweep"] = sweep_figure(root, an.plots["sweep"])
 
 
 def _fig5(root: Path, plot: dict[str, Any]) -> str:
@@ -205,3 +207,27 @@ def table_figure(root: Path, an: Analysis) -> None:
     for a in axes:
         a.legend(fontsize=8)
     an.figures["tables"] = _save(fig, root, "tables.png")
+
+
+def sweep_figure(root: Path, plot: dict[str, Any]) -> str:
+    """CZ time, idling and fuel over the same span against the arrival phase, one line per row, with the
+    seeds' min-max as error bars."""
+    phases = np.asarray(plot["phases"], float)
+    panels = [("travel_time_s", "mean CZ time [s]"), ("idling_s", "mean idling [s]"),
+              ("fuel_span_l", "Akcelik fuel, CZ + span [L]")]
+    fig, axes = _figure((16, 4.5), 1, len(panels))
+    for ax, (key, label) in zip(axes, panels):
+        for i, (row, entries) in enumerate(plot["by_row"].items()):
+            mean = np.array([e[key]["mean"] if e[key]["mean"] is not None else np.nan for e in entries], float)
+            lo = np.array([e[key]["min"] if e[key]["min"] is not None else np.nan for e in entries], float)
+            hi = np.array([e[key]["max"] if e[key]["max"] is not None else np.nan for e in entries], float)
+            ax.errorbar(phases + 0.3 * (i - 2), mean, yerr=[mean - lo, hi - mean], marker="o", ms=3, capsize=2,
+                        lw=1, label=row)
+        ax.axvspan(0, 30, color="green", alpha=0.08)
+        ax.axvspan(30, 33, color="gold", alpha=0.15)
+        ax.set_xlabel("lead's CZ entry, s into the 70 s cycle (NS green 0-30 s)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Phase sweep: mean over seeds, bars = min/max over seeds")
+    return _save(fig, root, "phase_sweep.png")

@@ -10,8 +10,8 @@ from cloud_coordinator.models import akcelik_fuel_rate
 from cloud_coordinator.params import Params
 from controller.runs.runner import RunResult
 
-from .analyse import PAPER, Analysis
-from .plan import CONTROLLED, METHODS, ExperimentSizes, Job
+from .analyse import PAPER, SAME_QUANTITIES, Analysis
+from .plan import CONTROLLED, FAIR_FIELD, METHODS, PAPER_PHASE_S, ExperimentSizes, Job
 
 __all__ = ["GASOLINE_G_PER_L", "write_markdown"]
 
@@ -48,17 +48,42 @@ def write_markdown(root: Path, final: Path, sizes: ExperimentSizes, an: Analysis
     add("## Setup\n")
     add("- Bundled scenario `intersection` (one lane per approach, 15 m/s, NS green 30 / yellow 3 / all-red 2, "
         "EW the same: 70 s cycle, NS red 37 s). CZ 300 m, OZ 500 m, SUMO step 0.1 s, libsumo.")
-    add(f"- Demand: `sumo_scenarios.demand.platoon_demand(size, mpr={sizes.mpr}, seed, cycles, approaches=['N'], "
-        f"cycle_s={sizes.platoon_spacing_s:g}, lead_offset_m=500)`: one mixed platoon every "
-        f"{sizes.platoon_spacing_s:g} s on approach N, lead and trailing CAV, the others CAV with probability "
-        f"{sizes.mpr}, speeds U(9, 11) m/s, headways U(19, 25) m; the lead starts 1 m before the CZ so the "
-        f"platoon enters the CZ in its random state (t_0). A spacing of {sizes.platoon_spacing_s:g} s against the "
-        f"70 s signal cycle spreads the arrival phases: some platoons meet the red, some the green.")
-    add(f"- The same demand file (same seed) is run by `none`, `1+n` and `1+n+1`, so initial platoons are "
-        f"identical. The whole generated platoon is one controlled platoon "
-        f"(`method_options = {{min_guided: size-2, max_guided: size-2, time_budget_s: {sizes.time_budget_s:g}}}`); "
-        f"guided CAVs follow BLOV like HDVs (as the paper treats them). One plan per platoon (no re-planning), "
-        f"the paper's scheme. The large time budget makes results independent of machine load "
+    add(f"- Demand: `sumo_scenarios.demand.platoon_demand(size, mpr={sizes.mpr}, seed, cycles={sizes.cycles}, "
+        f"approaches=['N'], begin_s=phase, lead_offset_m=500)`: a mixed platoon on approach N, lead and "
+        f"trailing CAV, the others CAV with probability {sizes.mpr}, speeds U(9, 11) m/s, headways U(19, 25) m; "
+        f"the lead starts 1 m before the CZ at t = phase, so the platoon enters the CZ in its random state "
+        f"(t_0) at that point of the 70 s cycle (NS green from 0 s).")
+    add(f"- **The paper's arrival case** (Tables 2-3, Figs. 5 and 7): phase {sizes.paper_phase_s:g} s, the lead "
+        f"enters the CZ 25 s before the NS green. How it follows from the paper: its 1+n+1 platoon crosses "
+        f"the 300 m CZ in 24.78 s with no idling, i.e. at v_low = 300 m / 25 s = 12 m/s (≈ v* = 11.7 m/s), "
+        f"reaching the stop line as the green starts; none's 29.07 s with 22.6 s of idling fits the same case "
+        f"only read as a platoon total (~1.9 s per vehicle: a short wait at the end of the red), see "
+        f"model-notes 'Reading the paper's Table 2 and 3'. The paper states no phase; this is our reading.")
+    if "sweep" in sizes.parts:
+        add(f"- **Every other case**: the phase sweep runs the same one-platoon experiment with the lead "
+            f"entering the CZ at each of {', '.join(f'{x:g}' for x in sizes.all_phases())} s into the cycle "
+            f"(the paper's case is its {sizes.paper_phase_s:g} s entry), every row, seeds {list(sizes.seeds)}.")
+    fair = js.get("fair") or {}
+    add(f"- **Fair experiments**: `RunConfig.{FAIR_FIELD}` = "
+        + ("**on in every run** (read back from each run's metrics.json): every vehicle the method does not "
+           "command, HDV or CAV, drives BLOV (eq. 3-5) under every method, so `none` and the controlled rows "
+           "differ only in what the method commands."
+           if fair.get("all_on") else
+           f"**not on in every run** ({fair.get('on_in_runs', 0)} of {fair.get('runs', 0)} runs; values seen: "
+           f"{', '.join(fair.get('values_seen') or []) or '-'}): under `none` the uncommanded CAVs drive SUMO's "
+           f"Krauss model, under control BLOV, so the rows are confounded (issue 18 item 5)."))
+    add("- Rows: " + "; ".join(
+        f"`{lab}` = method `{v['method']}`" + (f" with {', '.join(f'{k}={json_val(x)}' for k, x in v['method_options'].items())}"
+                                              if v["method_options"] else "")
+        for lab, v in (js.get("variants") or {}).items())
+        + ". The ablations show each effect alone: `1+n (plant p)` predicts the guided vehicles with the "
+          "plant's p instead of p = 1 (wrong model vs. missing trailing CAV); `1+n+1 (lead timing)` chooses the "
+          "green window from the lead's arrival alone, the paper's (and the earlier) timing, against the "
+          "whole-platoon timing of `1+n+1`.")
+    add(f"- The same demand file (same seed) is run by every row, so initial platoons are identical. The whole "
+        f"generated platoon is one controlled platoon "
+        f"(`method_options = {{min_guided: size-2, max_guided: size-2, max_gap_m: 100, time_budget_s: "
+        f"{sizes.time_budget_s:g}}}`). The large time budget makes results independent of machine load "
         f"(same seeds give the same numbers).")
     add(f"- Sizes: Tables 2-3 / Figs 5, 7: platoon size {sizes.size} (lead + {sizes.size - 2} + trailing), "
         f"{sizes.cycles} platoons per run, seeds {list(sizes.seeds)}.")
@@ -82,19 +107,34 @@ def write_markdown(root: Path, final: Path, sizes: ExperimentSizes, an: Analysis
         "vehicles of a run, then mean ± std (population std) over seeds.\n")
 
     # Table 2
-    add("## Table 2: traffic efficiency at MPR 50 %\n")
-    add("| | paper none | ours none | paper 1+n | ours 1+n | paper 1+n+1 | ours 1+n+1 |")
-    add("|---|---|---|---|---|---|---|")
+    abl = [m for m in sizes.variants if m not in METHODS]
+    add(f"## Table 2: traffic efficiency at MPR 50 %, the paper's arrival case (phase {sizes.paper_phase_s:g} s)\n")
+    add("| | paper none | ours none | paper 1+n | ours 1+n | paper 1+n+1 | ours 1+n+1 | "
+        + " | ".join(f"ours {m}" for m in abl) + (" |" if abl else ""))
+    add("|---|---|---|---|---|---|---|" + "---|" * len(abl))
     for key, label in (("travel_time_s", "Average CZ travel time (s)"), ("headway_m", "Average headway (m)"),
                        ("idling_s", "Idling time (s)")):
         cells = []
         for m in METHODS:
             cells += [f"{PAPER['table2'][m][key]:.2f}", _fmt(js["table2_spread"][m][key])]
+        cells += [_fmt(js["table2_spread"][m][key]) for m in abl]
         add(f"| {label} | " + " | ".join(cells) + " |")
     cells = []
     for m in METHODS:
         cells += ["", _fmt(js["table2_spread"][m]["stopped_share"])]
+    cells += [_fmt(js["table2_spread"][m]["stopped_share"]) for m in abl]
     add("| Share of vehicles that stopped | " + " | ".join(cells) + " |")
+    add("")
+    add("Mean ± population std over seeds (n = seeds). The paper's idling reads as a platoon total "
+        "(model-notes); ours is per vehicle.\n")
+    add("### The same quantities for every row (the paper's case)\n")
+    add("Quantities that mean the same under every method: CZ time, idling, SUMO's stop count (tripinfo "
+        "`waitingCount`), the share of vehicles that stopped, Akcelik fuel over the CZ only "
+        "(`fuel_akcelik_cz_ml`) and over the same work, CZ entry to "
+        f"{_span_m(jobs, results)} m past the stop line (`fuel_akcelik_span_ml`, where every row is back at "
+        "speed), and the time over that span (`span_travel_time_s`). Per run: mean over the platoon "
+        "vehicles; cells: mean over seeds [min, max over seeds].\n")
+    add(_quantity_table(js.get("table2_same_quantities") or {}, sizes.variants))
     add("")
     add("CZ travel time = stop-line crossing − CZ entry; headway = front-bumper difference to the leader, "
         "averaged over the vehicle's CZ steps (vehicle length included, leaders beyond 150 m ignored); idling "
@@ -143,6 +183,15 @@ def write_markdown(root: Path, final: Path, sizes: ExperimentSizes, an: Analysis
     add("SUMO HBEFA fuel per vehicle (whole trip): " + "; ".join(
         f"{m}: {_fmt(hb[m], 1)} g" + (f" = {hb[m]['mean'] / GASOLINE_G_PER_L:.3f} L" if hb[m]['mean'] else "")
         for m in METHODS) + ".\n")
+    t3 = js["table3"]
+    add("Average Akcelik fuel per vehicle, CZ only / CZ + span (L): " + "; ".join(
+        f"{m}: {_fv((t3.get(m) or js['table3_none'])['fuel_l']['mean'])} / "
+        f"{_fv((t3.get(m) or js['table3_none'])['fuel_span_l']['mean'])}"
+        for m in sizes.variants if m == "none" or m in t3) + ".\n")
+
+    # the phase sweep
+    if js.get("phase_sweep"):
+        _sweep_section(add, js["phase_sweep"], sizes, an)
 
     # Fig 5
     add("## Fig. 5: trajectories of one platoon under the three methods\n")
@@ -255,7 +304,7 @@ def write_markdown(root: Path, final: Path, sizes: ExperimentSizes, an: Analysis
     add("| part | method | runs | platoons | plans | fallbacks (reasons) | median solve (s) | max solve (s) | "
         "leads in window | max soft violation |")
     add("|---|---|---|---|---|---|---|---|---|---|")
-    rows = [("Table 2", m, js["solver"].get(m)) for m in CONTROLLED]
+    rows = [("Table 2", m, js["solver"].get(m)) for m in sizes.variants if m != "none"]
     rows += [("Fig. 6", m, (js.get("fig6_solver") or {}).get(m)) for m in CONTROLLED]
     rows += [(f"Figs. 8-9 p={p}", "1+n+1", s) for p, s in (js.get("sens_solver") or {}).items()]
     for part, m, s in rows:
@@ -271,7 +320,7 @@ def write_markdown(root: Path, final: Path, sizes: ExperimentSizes, an: Analysis
     add("| method (Table 2 runs) | collisions | emergency braking | teleports | BLOV commands overridden by SUMO | "
         "CAV commands overridden by SUMO |")
     add("|---|---|---|---|---|---|")
-    for m in METHODS:
+    for m in sizes.variants:
         s = js["safety"].get(m)
         if s:
             add(f"| {m} | {s['collisions']} | {s['emergency_braking']} | {s['teleports']} | "
@@ -283,6 +332,94 @@ def write_markdown(root: Path, final: Path, sizes: ExperimentSizes, an: Analysis
     add(_differences(js, sizes))
     text = "\n".join(L) + "\n"
     return text
+
+
+def json_val(x: Any) -> str:
+    """A method option's value as in a configuration file."""
+    return "true" if x is True else "false" if x is False else (f'"{x}"' if isinstance(x, str) else f"{x}")
+
+
+def _span_m(jobs: Sequence[Job], results: Mapping[Job, RunResult]) -> str:
+    vals = {float(j.spec.config.fuel_exit_distance_m) for j in jobs}
+    return "/".join(f"{v:g}" for v in sorted(vals)) or "?"
+
+
+def _cell(sp: Mapping[str, Any] | None, digits: int) -> str:
+    if not sp or sp.get("mean") is None:
+        return "n/a"
+    if sp.get("n", 0) <= 1:
+        return f"{sp['mean']:.{digits}f}"
+    return f"{sp['mean']:.{digits}f} [{sp['min']:.{digits}f}, {sp['max']:.{digits}f}]"
+
+
+_DIGITS = {"travel_time_s": 2, "idling_s": 2, "stops": 2, "stopped_share": 2, "fuel_l": 4, "fuel_span_l": 4,
+           "span_time_s": 2}
+
+
+def _quantity_table(table: Mapping[str, Mapping[str, Any]], rows: Sequence[str]) -> str:
+    head = "| row | " + " | ".join(f"{lab}{f' ({u})' if u else ''}" for lab, u in SAME_QUANTITIES.values()) + \
+        " | vehicles with the span |"
+    out = [head, "|---|" + "---|" * (len(SAME_QUANTITIES) + 1)]
+    for m in rows:
+        q = table.get(m) or {}
+        sv = q.get("span_vehicles") or {}
+        out.append(f"| {m} | " + " | ".join(_cell(q.get(k), _DIGITS[k]) for k in SAME_QUANTITIES) +
+                   f" | {_fv(sv.get('mean'), 1)} |")
+    return "\n".join(out)
+
+
+def _sweep_section(add, sw: Mapping[str, Any], sizes: ExperimentSizes, an: Analysis) -> None:
+    rows = list(sizes.variants)
+    add("## The phase sweep: every arrival case\n")
+    add(f"One platoon of {sizes.size} vehicles whose lead enters the CZ at the given time into the 70 s cycle "
+        f"(NS green 0-30 s, yellow 30-33 s, red 33-70 s); seeds {sw['seeds']}; per run the mean over the "
+        f"platoon vehicles; cells: mean over seeds [min, max over seeds] (the JSON also has the population std). "
+        f"The last line of each table is the mean over phases of the seed means "
+        f"(phases every row has: {len(sw['phases_in_mean'])} of {len(sw['phases_s'])}).\n")
+    for key in ("travel_time_s", "idling_s", "stops", "fuel_span_l", "fuel_l", "span_time_s"):
+        lab, unit = SAME_QUANTITIES[key]
+        add(f"### {lab}{f' ({unit})' if unit else ''}\n")
+        add("| phase (s) | signal at CZ entry | " + " | ".join(rows) + " |")
+        add("|---|---|" + "---|" * len(rows))
+        for i, ph in enumerate(sw["phases_s"]):
+            sig = (sw.get("signal_at_cz_entry") or [None] * len(sw["phases_s"]))[i]
+            sig_txt = "?" if not sig else (f"green, {sig['green_left_s']:g} s left" if sig["colour"] == "G"
+                                           else f"{'yellow' if sig['colour'] == 'y' else 'red'}, green in "
+                                                f"{sig['s_to_green']:g} s")
+            mark = " (paper's case)" if ph == sw["paper_phase_s"] else ""
+            add(f"| {ph:g}{mark} | {sig_txt} | " + " | ".join(_cell(sw["by_phase"][m][i][key], _DIGITS[key])
+                                                            for m in rows) + " |")
+        add("| **mean over phases** | | " + " | ".join(_fv(sw["mean_over_phases"][m][key], _DIGITS[key])
+                                                       for m in rows) + " |")
+        add("")
+    add(_sweep_checks(sw, rows))
+    if "sweep" in an.figures:
+        add(f"![phase sweep]({an.figures['sweep']})\n")
+
+
+def _sweep_checks(sw: Mapping[str, Any], rows: Sequence[str]) -> str:
+    """The issue's sweep targets, stated as measured (no verdict tuned to a number)."""
+    out = []
+    mo = sw["mean_over_phases"]
+    by = sw["by_phase"]
+    if "1+n+1" in rows:
+        worse = [f"{ph:g}" for i, ph in enumerate(sw["phases_s"])
+                 if by["1+n+1"][i]["idling_s"]["mean"] is not None and by["none"][i]["idling_s"]["mean"] is not None
+                 and by["1+n+1"][i]["idling_s"]["mean"] > by["none"][i]["idling_s"]["mean"] + 1e-9]
+        out.append("- 1+n+1 idling ≤ none's at every phase: " + ("yes." if not worse else
+                                                                  f"no, more at phase(s) {', '.join(worse)} s."))
+        for key, what in (("travel_time_s", "CZ time"), ("fuel_span_l", "fuel over the same span")):
+            a, b = mo["1+n+1"].get(key), mo["none"].get(key)
+            if a is not None and b is not None and b:
+                out.append(f"- Mean over phases, {what}: 1+n+1 {a:.4g} vs none {b:.4g} "
+                           f"({100.0 * (a - b) / b:+.1f} %).")
+    for m in rows:
+        if m in ("none", "1+n+1"):
+            continue
+        a, b = mo[m].get("travel_time_s"), mo["none"].get("travel_time_s")
+        if a is not None and b:
+            out.append(f"- Mean over phases, CZ time: {m} {a:.4g} s ({100.0 * (a - b) / b:+.1f} % vs none).")
+    return "\n".join(out) + "\n"
 
 
 def _check_order(fig6: Mapping[str, list]) -> str:
@@ -334,13 +471,10 @@ def _differences(js: Mapping[str, Any], sizes: ExperimentSizes) -> str:
           "(eq. 13-14, model-notes), which the paper's 1+n+1 value (17.56 m) is below; 1+n opens gaps because "
           "the lead is planned without the backward-looking term.")
     parts.append(
-        f"- **Absolute travel times.** Our platoons arrive at every phase of a 70 s cycle with a 37 s red "
-        f"(spacing {sizes.platoon_spacing_s:g} s), and the plan lets the lead arrive at the start of the next "
-        f"green, so platoons that meet the red take 40-60 s to cross 300 m whatever the method; the paper's "
-        f"29.07 s is 300 m at 10.3 m/s, i.e. hardly any signal delay, which reads (our interpretation) as one "
-        f"platoon in one favourable cycle. The split by "
-        f"arrival above shows the two populations. Travel time under control is bounded below by the green "
-        f"start: control cannot make a red-arriving platoon faster than the red allows, only avoid the stop.")
+        f"- **One case, not every case.** Tables 2-3 are at the paper's arrival case (phase "
+        f"{sizes.paper_phase_s:g} s, derived above). At other phases a platoon that meets the red takes "
+        f"40-60 s to cross 300 m whatever the method: control cannot make it faster than the red allows, "
+        f"only avoid the stop; the phase sweep shows every case.")
     split = js.get("table2_by_arrival") or {}
 
     def sv(m, cls, key):
@@ -357,12 +491,13 @@ def _differences(js: Mapping[str, Any], sizes: ExperimentSizes) -> str:
         f"the green, idling is {sv('none', green, 'idling_s'):.2f} / {sv('1+n', green, 'idling_s'):.2f} / "
         f"{sv('1+n+1', green, 'idling_s'):.2f} s (none / 1+n / 1+n+1): see the next point.")
     parts.append(
-        f"- **Idling under control is not 0** (ours {idle['1+n']:.2f} s for 1+n, {idle['1+n+1']:.2f} s for "
-        f"1+n+1). The paper plans t_f from eq. 22 with an unspecified green; we take t_f from the real signal "
-        f"program, and a platoon of {sizes.size} vehicles at ~20 m headway is ~{(sizes.size - 1) * 22:.0f} m long: "
-        f"when the lead is sent through near the end of a green, the tail cannot follow and stops at the red "
-        f"(SUMO's red-light and safe-speed checks, speedMode 31, override any command that would run the red "
-        f"or close in unsafely). One plan per platoon (as the paper) means nobody re-plans the tail.")
+        f"- **Idling under control** at the paper's case: ours {idle['1+n']:.2f} s for 1+n, {idle['1+n+1']:.2f} s "
+        f"for 1+n+1 (paper 0). The paper plans t_f from eq. 22 with an unspecified green; we take t_f from the "
+        f"real signal program, and a platoon of {sizes.size} vehicles at ~20 m headway is "
+        f"~{(sizes.size - 1) * 22:.0f} m long. `1+n+1` times the whole platoon into the green and cuts it where "
+        f"one green cannot pass it (docs/methods.md); `1+n+1 (lead timing)` plans for the lead alone, as the "
+        f"paper, and its tail may stop at the red (SUMO's red-light and safe-speed checks, speedMode 31). The "
+        f"phase sweep shows where the two differ.")
     parts.append(
         "- **HDV model speed.** BLOV's free-road / equilibrium speed is (2p−1)·v_max = 12 m/s at p = 0.9 while "
         "CAVs may drive 15 m/s and v* = 11.7 m/s (eq. 13-14): guided HDVs cannot keep up with a lead CAV that "

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -21,12 +22,56 @@ from sumo_scenarios.build import BuildOptions, build_scenario
 from sumo_scenarios.demand import platoon_demand
 from sumo_scenarios.zones import load_zones
 
-__all__ = ["CONTROLLED", "METHODS", "PAPER_MAX_GAP_M", "ExperimentSizes", "Job", "plan_jobs", "sizes_from_json"]
+__all__ = ["ABLATIONS", "CONTROLLED", "FAIR_FIELD", "METHODS", "PAPER_MAX_GAP_M", "PAPER_PHASE_S", "VARIANTS",
+           "ExperimentSizes", "Job", "Variant", "fair_config_fields", "plan_jobs", "sizes_from_json",
+           "variant_slug"]
 
 METHODS = ("none", "1+n", "1+n+1")
 CONTROLLED = ("1+n", "1+n+1")
 PAPER_MAX_GAP_M = 100.0
 """``max_gap_m`` of the reproduction's runs [m]: wide, so that each generated platoon is formed whole."""
+
+PAPER_PHASE_S = 45.0
+"""The paper's arrival case [s into the bundled 70 s cycle, whose NS green starts at 0]: the lead enters
+the CZ 25 s before the NS green. Derived from Table 2 (docs/paper-study.md): 1+n+1 crosses the 300 m CZ
+in 24.78 s without idling, i.e. at v_low = 300 m / 25 s = 12 m/s, the lead reaching the stop line as the
+green starts; read as a platoon total, none's 22.6 s of idling is ~1.9 s per vehicle (a short wait at
+the end of a red), so the same case for all three methods."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One row of the study: a registered method and the method options that make it this row."""
+
+    label: str
+    method: str
+    options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+
+#: the ablation rows (issue 18 item 4): each shows one effect on its own
+ABLATIONS: tuple[Variant, ...] = (
+    Variant("1+n (plant p)", "1+n", {"predict_with_plant_p": True}),
+    Variant("1+n+1 (lead timing)", "1+n+1", {"platoon_timing": "lead"}),
+)
+#: every row of Table 2 and of the phase sweep: the paper's three methods, then the ablations
+VARIANTS: tuple[Variant, ...] = tuple(Variant(m, m) for m in METHODS) + ABLATIONS
+_VARIANT_BY_LABEL = {v.label: v for v in VARIANTS}
+
+#: the RunConfig field that drives every CAV the method does not command with BLOV, like the HDVs
+FAIR_FIELD = "blov_uncommanded_cavs"
+
+
+def variant_slug(label: str) -> str:
+    """A folder name for a variant label: ``1+n (plant p)`` -> ``1+n_plant_p``."""
+    return re.sub(r"[^A-Za-z0-9+]+", "_", label).strip("_")
+
+
+def fair_config_fields() -> dict[str, Any]:
+    """The RunConfig fields of a fair experiment: every vehicle the method does not command drives the
+    same model (BLOV) under every method. Empty with a RunConfig that has no such field yet (then the
+    study's output says it was off, read from the runs' metrics.json)."""
+    names = {f.name for f in dataclasses.fields(RunConfig)}
+    return {FAIR_FIELD: True} if FAIR_FIELD in names else {}
 
 
 @dataclass(frozen=True)
@@ -36,10 +81,15 @@ class ExperimentSizes:
     quick: bool = False
     seeds: tuple[int, ...] = (1, 2, 3)
     mpr: float = 0.5
-    platoon_spacing_s: float = 91.0
-    # Table 2 / Table 3 / Fig. 5 / Fig. 7 (and Fig. 10 at CZ = 300 m)
+    platoon_spacing_s: float = 70.0
+    """Departure spacing of the platoons of one run [s]: the signal cycle, so that every platoon of a
+    Table 2 or sweep run meets the signal at the same phase (with ``cycles`` = 1, the default, unused)."""
+    # Table 2 / Table 3 / Fig. 5 / Fig. 7 at the paper's arrival case (and Fig. 10 at CZ = 300 m)
     size: int = 12
-    cycles: int = 6
+    cycles: int = 1
+    paper_phase_s: float = PAPER_PHASE_S
+    # the phase sweep: the lead enters the CZ at each of these times into the 70 s cycle [s]
+    sweep_phases_s: tuple[float, ...] = tuple(float(x) for x in range(0, 70, 5))
     # Fig. 6
     fig6_greens_s: tuple[float, ...] = (20.0, 30.0, 40.0)
     fig6_size: int = 10
@@ -60,7 +110,9 @@ class ExperimentSizes:
     cz_seed: int = 1
     # solver: a generous wall-clock budget so that results do not depend on the machine's load
     time_budget_s: float = 300.0
-    parts: tuple[str, ...] = ("table2", "fig6", "sens", "fig10")
+    parts: tuple[str, ...] = ("table2", "sweep", "fig6", "sens", "fig10")
+    variants: tuple[str, ...] = tuple(v.label for v in VARIANTS)
+    """Rows of Table 2 and the sweep (labels of :data:`VARIANTS`); the paper's three methods always."""
 
     @classmethod
     def full(cls, **changes: Any) -> "ExperimentSizes":
@@ -68,12 +120,12 @@ class ExperimentSizes:
 
     @classmethod
     def quick_sizes(cls, **changes: Any) -> "ExperimentSizes":
-        base = cls(quick=True, seeds=(1, 2), size=6, cycles=2,
+        base = cls(quick=True, seeds=(1,), size=6, cycles=1, sweep_phases_s=(20.0, PAPER_PHASE_S),
                    fig6_greens_s=(20.0, 30.0), fig6_size=6, fig6_cycles=4, fig6_seeds=(1,),
                    fig6_spacing_s=30.0,
                    sens_ps=(0.85, 0.95), sens_sizes=(6,), sens_cycles=1, sens_seeds=(1,),
                    cz_lengths_m=(250.0, 300.0), cz_size=6, cz_cycles=1, cz_seed=1,
-                   parts=("table2", "fig6"))
+                   parts=("table2", "sweep", "fig6"))
         return dataclasses.replace(base, **changes)
 
     def validate(self, source: str | Path | None = None) -> None:
@@ -120,6 +172,18 @@ class ExperimentSizes:
                 raise bad(name, "the number of platoons per run must be an integer >= 1")
         if not is_num(self.mpr) or not 0.0 <= self.mpr <= 1.0:
             raise bad("mpr", "must be a number in [0, 1]")
+        if not is_num(self.paper_phase_s) or not 0.0 <= self.paper_phase_s:
+            raise bad("paper_phase_s", "must be a finite number >= 0")
+        if any(not is_num(x) or x < 0 for x in seq("sweep_phases_s")):
+            raise bad("sweep_phases_s", "phases must be finite numbers >= 0")
+        if any(not isinstance(x, str) for x in seq("variants")):
+            raise bad("variants", "must be a list of row labels")
+        unknown_v = [x for x in self.variants if x not in _VARIANT_BY_LABEL]
+        if unknown_v:
+            raise ConfigError(f"{where('variants')}: unknown row {unknown_v[0]!r} (known: "
+                              f"{', '.join(_VARIANT_BY_LABEL)})")
+        if any(m not in self.variants for m in METHODS):
+            raise ConfigError(f"{where('variants')}: the rows {', '.join(METHODS)} are required")
         for name in ("platoon_spacing_s", "fig6_spacing_s", "time_budget_s"):
             if not is_num(getattr(self, name)) or getattr(self, name) <= 0:
                 raise bad(name, "must be a finite number > 0")
@@ -133,15 +197,28 @@ class ExperimentSizes:
                               f"got {self.cz_size!r}")
         if any(not isinstance(x, str) for x in seq("parts")):
             raise bad("parts", "must be a list of part names")
-        unknown = set(self.parts) - {"table2", "fig6", "sens", "fig10"}
+        unknown = set(self.parts) - set(PARTS)
         if unknown:
             raise ConfigError(f"{where('parts')}: unknown part(s) {', '.join(sorted(unknown))}")
         if "table2" not in self.parts:
             raise ConfigError(f"{where('parts')}: table2 is required (Tables 2-3, Figs. 5 and 7)")
 
 
+    def variant_rows(self) -> tuple[Variant, ...]:
+        """The :class:`Variant` of each row, in :data:`VARIANTS` order."""
+        return tuple(v for v in VARIANTS if v.label in self.variants)
+
+    def all_phases(self) -> tuple[float, ...]:
+        """The sweep's phases and the paper's case, sorted (the paper's case is run once, as Table 2)."""
+        return tuple(sorted({float(x) for x in self.sweep_phases_s} | {float(self.paper_phase_s)}))
+
+
+#: the parts of the study
+PARTS = ("table2", "sweep", "fig6", "sens", "fig10")
+
 #: command-line options (:mod:`.cli`) that set a field of ExperimentSizes
-_OPTIONS = {"quick": "--quick", "seeds": "--seeds", "size": "--size", "cycles": "--cycles", "parts": "--parts"}
+_OPTIONS = {"quick": "--quick", "seeds": "--seeds", "size": "--size", "cycles": "--cycles", "parts": "--parts",
+            "sweep_phases_s": "--phases", "variants": "--variants"}
 
 
 # --------------------------------------------------------------------------------------------- jobs
@@ -160,13 +237,14 @@ class Job:
         return Path(self.spec.out_dir) / run_name(self.spec.config)
 
 
-def _method_options(method: str, size: int, budget: float) -> dict[str, Any]:
+def _method_options(method: str, size: int, budget: float, extra: Mapping[str, Any] | None = None
+                    ) -> dict[str, Any]:
     if method == "none":
         return {}
     # the whole generated platoon is one platoon, as in the paper: its headways start at
     # 19-25 m but may open past the default guidance range (30 m) before it is formed
     return {"min_guided": size - 2, "max_guided": max(size - 2, 1), "max_gap_m": PAPER_MAX_GAP_M,
-            "time_budget_s": float(budget)}
+            "time_budget_s": float(budget), **dict(extra or {})}
 
 
 def _cost(method: str, size: int, cycles: int) -> float:
@@ -193,7 +271,8 @@ def _net_of(scenario: str) -> Path:
 
 
 def _demand(root: Path, group: str, name: str, scenario: str, size: int, cycles: int, seed: int,
-            sizes: ExperimentSizes, spacing_s: float | None = None, build_files: bool = True) -> str:
+            sizes: ExperimentSizes, spacing_s: float | None = None, build_files: bool = True,
+            begin_s: float = 0.0) -> str:
     out = root / "demand" / group / f"{name}.rou.xml"
     if not build_files:
         return str(out)
@@ -201,7 +280,8 @@ def _demand(root: Path, group: str, name: str, scenario: str, size: int, cycles:
     zones = load_zones(cfg.with_name(cfg.name.replace(".net.xml", ".zones.json")))
     out.parent.mkdir(parents=True, exist_ok=True)
     platoon_demand(cfg, out, size=size, mpr=sizes.mpr, seed=seed, cycles=cycles, approaches=["N"],
-                   cycle_s=spacing_s or sizes.platoon_spacing_s, lead_offset_m=zones.oz_length_m, zones=zones)
+                   cycle_s=spacing_s or sizes.platoon_spacing_s, lead_offset_m=zones.oz_length_m, zones=zones,
+                   begin_s=float(begin_s))
     return str(out)
 
 
@@ -216,23 +296,36 @@ def plan_jobs(root: Path, sizes: ExperimentSizes, command: Sequence[str] = (), b
     budget = sizes.time_budget_s
     base_params = Params()
 
+    fair = fair_config_fields()
+
     def add(group: str, key: dict, scenario: str, demand: str, method: str, seed: int, size: int,
-            cycles: int, params: Params = base_params, fcd: bool = False) -> None:
+            cycles: int, params: Params = base_params, fcd: bool = False, variant: Variant | None = None
+            ) -> None:
+        variant = variant or Variant(method, method)
         config = RunConfig(scenario=scenario, demand=demand, method=method, seed=seed,
-                           method_options=_method_options(method, size, budget), fcd=fcd, params=params,
-                           sumo_args=("--fcd-output.acceleration", "true") if fcd else ())
+                           method_options=_method_options(method, size, budget, variant.options), fcd=fcd,
+                           params=params, sumo_args=("--fcd-output.acceleration", "true") if fcd else (),
+                           **fair)
+        # rows of the same method (an ablation) run in a folder of their own
+        out = runs / group if variant.label == method else runs / group / variant_slug(variant.label)
         # the inputs built under root are recorded relative to the run folder: root is renamed as a whole
-        spec = RunSpec(config, str(runs / group), False, tuple(command), True, tree_root=str(root))
-        jobs.append(Job(group, {**key, "method": method, "seed": seed, "size": size}, spec,
+        spec = RunSpec(config, str(out), False, tuple(command), True, tree_root=str(root))
+        jobs.append(Job(group, {**key, "method": variant.label, "seed": seed, "size": size}, spec,
                         _cost(method, size, cycles)))
 
-    # Table 2 / 3, Figs. 5 and 7 (fcd for the first seed)
-    for seed in sizes.seeds:
-        demand = _demand(root, "table2", f"table2_n{sizes.size}_seed{seed}", "intersection", sizes.size,
-                         sizes.cycles, seed, sizes, build_files=build_files)
-        for method in METHODS:
-            add("table2", {}, "intersection", demand, method, seed, sizes.size, sizes.cycles,
-                fcd=(seed == sizes.seeds[0]))
+    # Table 2 / 3, Figs. 5 and 7 at the paper's arrival case (fcd for the first seed), and the phase
+    # sweep: one platoon entering the CZ at each phase, the same demand file for every row
+    phases = sizes.all_phases() if "sweep" in sizes.parts else (float(sizes.paper_phase_s),)
+    for phase in phases:
+        paper_case = phase == float(sizes.paper_phase_s)
+        group = "table2" if paper_case else "sweep"
+        for seed in sizes.seeds:
+            demand = _demand(root, group, f"{group}_ph{phase:g}_n{sizes.size}_seed{seed}", "intersection",
+                             sizes.size, sizes.cycles, seed, sizes, build_files=build_files, begin_s=phase)
+            for variant in sizes.variant_rows():
+                add(group, {"phase_s": phase}, "intersection", demand, variant.method, seed, sizes.size,
+                    sizes.cycles, fcd=(paper_case and seed == sizes.seeds[0] and variant.label in METHODS),
+                    variant=variant)
     if "fig6" in sizes.parts:
         for green in sizes.fig6_greens_s:
             scen = _scenario_variant(root, f"green{green:g}", build_files, green_s=(float(green), 30.0))
