@@ -22,7 +22,7 @@ DESCRIPTION = ("Rerun section 5 of the paper (Tables 2-3 at the paper's arrival 
 EPILOG = """\
 Writes DIR/paper_comparison.md (our figures beside the paper's, with the command, run sizes, seeds and
 the differences), DIR/paper_comparison.json, DIR/figures/*.png and the run folders under DIR/runs/.
---quick is the short version the tests use (6-vehicle platoons, 1 seed, phases 20 and 45 s, Fig. 6 at
+--quick is the short version the tests use (6-vehicle platoons, 1 seed, phases 45 and 60 s, Fig. 6 at
 20/30 s greens; about a minute on 2 cores). The full study (14 phases x 5 rows x 3 seeds plus Figs. 6-10)
 takes of the order of an hour with --jobs 2; --parts table2 sweep runs the tables and the sweep only.
 An existing DIR holding results is refused unless --overwrite; everything is written into a temporary
@@ -46,7 +46,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="parts to run (default all; quick: table2 sweep fig6); table2 is always needed")
     p.add_argument("--phases", type=float, nargs="+", default=None,
                    help="arrival phases of the sweep: the lead enters the CZ this many s into the 70 s cycle "
-                        "(default 0 5 ... 65; quick 20 45); the paper's case (45 s) is always run")
+                        "(default 0 5 ... 65; quick 45 60); the paper's case (45 s) is always run")
     p.add_argument("--variants", nargs="+", default=None, choices=[v.label for v in VARIANTS],
                    help="rows of Table 2 and the sweep (default all; none, 1+n and 1+n+1 always)")
     p.add_argument("--size", type=int, default=None, help="platoon size of Tables 2-3 (default 12; quick 6)")

@@ -86,7 +86,7 @@ def write_markdown(root: Path, final: Path, sizes: ExperimentSizes, an: Analysis
         f"{sizes.time_budget_s:g}}}`). The large time budget makes results independent of machine load "
         f"(same seeds give the same numbers).")
     add(f"- Sizes: Tables 2-3 / Figs 5, 7: platoon size {sizes.size} (lead + {sizes.size - 2} + trailing), "
-        f"{sizes.cycles} platoons per run, seeds {list(sizes.seeds)}.")
+        f"{sizes.cycles} platoon(s) per run, seeds {list(sizes.seeds)}.")
     if "fig6" in sizes.parts:
         add(f"- Fig. 6: NS green {list(sizes.fig6_greens_s)} s (EW green 30 s, so the NS red stays 37 s), "
             f"platoon size {sizes.fig6_size}, {sizes.fig6_cycles} platoons per run, one every "
@@ -140,7 +140,9 @@ def write_markdown(root: Path, final: Path, sizes: ExperimentSizes, an: Analysis
         "averaged over the vehicle's CZ steps (vehicle length included, leaders beyond 150 m ignored); idling "
         "= time below 0.1 m/s before the stop line (OZ + CZ).\n")
     split = js.get("table2_by_arrival") or {}
-    if split:
+    # only where some platoons met the red and some the green (more than one platoon per run)
+    if split and all((split.get("none") or {}).get(k, {}).get("vehicles") for k in
+                     ("lead_stopped_under_none", "lead_not_stopped_under_none")):
         add("CZ travel time split by whether the platoon's lead stopped under `none` (i.e. the platoon met "
             "the red):\n")
         add("| method | met the red: travel time | idling | vehicles that stopped | met the green: travel time | "
