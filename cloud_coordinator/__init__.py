@@ -24,6 +24,7 @@ from .models import (
     equilibrium_headway,
     equilibrium_speed,
     krauss_required_gap,
+    krauss_safe_speed,
     ov_backward,
     ov_forward,
     terminal_velocity,
@@ -53,7 +54,7 @@ from .coordinator import (
 __all__ = [
     "ParameterError", "Params", "TerminalVelocity", "akcelik_fuel_ml", "akcelik_fuel_rate",
     "blov_acceleration", "cav_derivative", "equilibrium_headway", "equilibrium_speed",
-    "krauss_required_gap", "ov_backward", "ov_forward", "terminal_velocity", "tractive_power_kw",
+    "krauss_required_gap", "krauss_safe_speed", "ov_backward", "ov_forward", "terminal_velocity", "tractive_power_kw",
     "SignalWindow", "TerminalTime", "TerminalTimeError", "terminal_time",
     "PlatoonFormationError", "PlatoonSnapshot", "VehicleKind", "PlanVehicle", "form_platoons",
     "AheadTrajectory", "AheadTrajectoryError", "PlatoonModel", "OcpOptions", "OcpTrajectory", "PlatoonOCP", "SOFT_FAMILIES",

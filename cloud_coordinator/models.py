@@ -162,6 +162,18 @@ def krauss_required_gap(follower_speed_mps: Any, leader_speed_mps: Any, params: 
     return params.d_safe_m + params.cav_time_gap_s * vf + (vf * vf - vl * vl) / (2.0 * b)
 
 
+def krauss_safe_speed(gap_m: Any, leader_speed_mps: Any, params: Params) -> Any:
+    """Highest follower speed [m/s] that :func:`krauss_required_gap` allows at bumper-to-bumper gap
+    ``gap_m`` behind a leader at ``leader_speed_mps``: ``-b tau + sqrt(b^2 tau^2 + v_l^2 + 2 b (gap -
+    d_safe))`` (0 where the root's argument is negative). The continuous form of SUMO's Krauss safe
+    speed; SUMO's own (Euler-discretised) bound is slightly lower, so a CAV commanded at this speed
+    needs a margin (see ``controller.methods.failsafes``)."""
+    b = -params.a_min_mps2
+    bt = b * params.cav_time_gap_s
+    root = bt * bt + leader_speed_mps * leader_speed_mps + 2.0 * b * (gap_m - params.d_safe_m)
+    return np.maximum(0.0, -bt + np.sqrt(np.maximum(root, 0.0)))
+
+
 # --- CAV double integrator (eq. 6-7) ------------------------------------------------------
 
 def cav_derivative(position_m: Any, speed_mps: Any, accel_mps2: Any) -> tuple[Any, Any]:

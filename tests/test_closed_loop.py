@@ -106,6 +106,19 @@ def test_overrides_are_measured_by_how_much_sumo_slowed_the_plan(runs, method):
     assert (mm["override_deficit_median_mps"] is None) == (steps == 0)
 
 
+@pytest.mark.parametrize("method", ["1+n", "1+n+1"])
+def test_sumo_keeps_the_commands_of_planned_cavs(runs, method):
+    """With the failsafes (safe follow, accel limits) SUMO overrides under 5 % of the planned CAVs'
+    commands (a third of them without: docs/methods.md); every failsafe action is counted."""
+    m = _metrics(runs[method])
+    mm, control = m["method_metrics"], m["control"]
+    assert control["override_share"][method] < 0.05, control["override_causes"]
+    assert mm["planned_commands"] == control["commands"][method]
+    per_platoon = sum(p["lead_failsafe_steps"] + p["trailing_failsafe_steps"] for p in mm["platoons"])
+    assert sum(mm["failsafes"].values()) == per_platoon
+    assert mm["failsafe_share"] == pytest.approx(per_platoon / mm["planned_commands"])
+
+
 def test_lead_cav_reaches_stop_line_inside_its_planned_green(runs):
     m = _metrics(runs["1+n+1"])
     platoons = [p for p in m["method_metrics"]["platoons"] if p["lead_cross_s"] is not None]
@@ -114,7 +127,7 @@ def test_lead_cav_reaches_stop_line_inside_its_planned_green(runs):
         if p["fallbacks"]:
             continue
         assert p["window_start_s"] - 0.5 <= p["lead_cross_s"] <= p["window_end_s"], p
-        if p["lead_overrides"] == 0:        # nothing held it up: it arrives when planned
+        if p["lead_overrides"] == 0 and p["lead_failsafe_steps"] == 0:   # nothing held it up
             assert abs(p["lead_cross_s"] - p["t_f_s"]) < 1.0, p
     assert sum(p["lead_overrides"] == 0 for p in platoons) >= 4
 

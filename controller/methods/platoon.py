@@ -31,6 +31,7 @@ from cloud_coordinator.platoon import GUIDANCE_MARGIN_M, PlanVehicle
 from controller.blov import blov_speed_commands
 from controller.errors import ConfigError
 from controller.methods.base import Method, register_method
+from controller.methods.failsafes import FAILSAFES, apply_failsafes
 from controller.methods.platoon_options import PLATOON_DEFAULTS, check_platoon_options
 from controller.methods.prediction import (arrival_time, clear_time, free_vehicle_prediction, green_to_use,
                                           plan_arrays, plan_state_at)
@@ -92,10 +93,10 @@ class PlatoonRecord:
     trailing_overrides: int = 0
     """Steps in which SUMO's checks overrode the trailing CAV's planned speed."""
     plan_speed_error_mps: list[float] = field(default_factory=list)
-    """|SUMO speed - planned speed| of the controlled CAVs at every step their command was not
-    overridden (summarised at the end)."""
+    """|SUMO speed - planned speed| of the controlled CAVs at every step their command was the plan's
+    speed (no failsafe changed it) and SUMO kept it (summarised at the end)."""
     override_deficit_mps: list[float] = field(default_factory=list)
-    """Planned speed - SUMO speed of the controlled CAVs at every step SUMO overrode their
+    """Commanded speed - SUMO speed of the controlled CAVs at every step SUMO overrode their
     command (summarised at the end: how much, not only how often)."""
     tail_id: str = ""
     """The platoon's last member (trailing CAV, else the last guided vehicle, else the lead)."""
@@ -105,6 +106,13 @@ class PlatoonRecord:
     """When the last member actually crossed the stop line [s]."""
     members_cut: int = 0
     """Vehicles the last plan left out because the green could not take them (green-capacity split)."""
+    lead_failsafe_steps: int = 0
+    """Commands of the lead that a failsafe changed from the plan's speed
+    (:mod:`controller.methods.failsafes`)."""
+    trailing_failsafe_steps: int = 0
+    """Commands of the trailing CAV that a failsafe changed from the plan's speed."""
+    failsafe_replans: int = 0
+    """Re-plans because a failsafe kept acting for ``failsafe_replan_s``."""
 
     @property
     def arrived_in_window(self) -> bool | None:
@@ -134,6 +142,8 @@ class _Active:
     next_retry_s: float = math.inf
     formed_ids: tuple[str, ...] = ()
     """The members of the platoon snapshot the plan was made for (lead first)."""
+    failsafe_since_s: float | None = None
+    """Since when a failsafe has changed a command of this platoon's CAVs in every step [s]."""
 
 
 
@@ -157,7 +167,8 @@ class PlatoonMethod(Method):
         self.event_triggered = (opts["replan_tolerance_m"] is not None
                                 or opts["replan_tolerance_mps"] is not None)
         mcs, mi = opts["max_cached_solvers"], opts["max_iter"]
-        ocp_kwargs: dict[str, Any] = {"exact_cav_states": opts["exact_cav_states"]}
+        ocp_kwargs: dict[str, Any] = {"exact_cav_states": opts["exact_cav_states"],
+                                      "safe_gap_margin_m": float(opts["safe_gap_margin_m"])}
         if opts["n_intervals"] is not None:
             ocp_kwargs["n_intervals"] = opts["n_intervals"]
         if opts["cost_scale"] is not None:
@@ -199,7 +210,12 @@ class PlatoonMethod(Method):
         self.records: list[PlatoonRecord] = []
         self.counts = {"platoons_formed": 0, "plans": 0, "replans": 0, "fallbacks": 0,
                        "missed_window_replans": 0, "trailing_lost": 0, "lead_lost": 0,
-                       "members_left": 0, "replans_skipped": 0, "platoons_cut": 0}
+                       "members_left": 0, "replans_skipped": 0, "platoons_cut": 0,
+                       "failsafe_replans": 0}
+        self.failsafe_counts: dict[str, int] = {name: 0 for name in FAILSAFES}
+        """Commands of planned CAVs that each failsafe changed."""
+        self.planned_commands = 0
+        """Commands of planned CAVs (lead and trailing), with or without a failsafe."""
         self.replan_triggers: dict[str, int] = {}
         """Event-triggered mode: why each periodic check re-planned (members, position, speed)."""
         self.fallback_reasons: dict[str, int] = {}
@@ -207,7 +223,8 @@ class PlatoonMethod(Method):
         self.problem_recorder = (ProblemRecorder(self.coordinator) if opts["record_problems"]
                                  else None)
         self._blov_params = params
-        self._commanded: dict[str, tuple[_Active, Plan]] = {}
+        self._commanded: dict[str, tuple[_Active, Plan, float, bool]] = {}
+        """CAVs commanded last step: (platoon, plan, command sent, a failsafe changed it)."""
         self._to_release: set[str] = set()
         """CAVs of a platoon whose re-plan fell back: handed back to SUMO at the next commands."""
 
@@ -547,6 +564,16 @@ class PlatoonMethod(Method):
                     if not self._plan(snap, lead, act):
                         act.next_retry_s = t + float(self.opts["retry_period_s"])
                 continue
+            after = self.opts["failsafe_replan_s"]
+            if (after is not None and act.failsafe_since_s is not None and far_enough
+                    and t - act.failsafe_since_s >= float(after) - 1e-9):
+                # the plan asks for speeds the real traffic ahead does not allow: re-plan from here
+                self.counts["failsafe_replans"] += 1
+                self.counts["replans"] += 1
+                act.record.failsafe_replans += 1
+                act.failsafe_since_s = None
+                self._plan(snap, lead, act)
+                continue
             if t > act.plan.t_f + float(self.opts["missed_window_s"]):
                 # the lead missed its window (held up by traffic ahead): plan for the next green if
                 # there is room to, else hand the platoon to SUMO until the lead crosses
@@ -588,15 +615,38 @@ class PlatoonMethod(Method):
         self._to_release = set()
         t_next = t + snap.step_length_s
         source = self.name
+        failsafes = bool(self.opts["failsafes"])
+        margin = float(self.opts["failsafe_margin_m"])
         for act in self.active.values():
             if not act.following:
                 continue
             plan = act.plan
+            acted = False
             for vid in (act.lead_id, act.trailing_id):
                 if vid is None or vid not in vehicles:
                     continue
-                actuator.command_speed(vid, max(0.0, plan.commanded_speed(vid, t_next)), source)
-                self._commanded[vid] = (act, plan)
+                speed = max(0.0, plan.commanded_speed(vid, t_next))
+                if failsafes:
+                    speed, name = apply_failsafes(speed, vehicles[vid], snap, self.params, margin)
+                    if name is not None:
+                        log.debug("t=%.1f platoon %s: %s %s changed %s's command %.2f -> %.2f m/s "
+                                  "(leader %s)", t, act.lead_id, "failsafe", name, vid,
+                                  plan.commanded_speed(vid, t_next), speed, vehicles[vid].leader_id)
+                        acted = True
+                        self.failsafe_counts[name] += 1
+                        if vid == act.lead_id:
+                            act.record.lead_failsafe_steps += 1
+                        else:
+                            act.record.trailing_failsafe_steps += 1
+                else:
+                    name = None
+                self.planned_commands += 1
+                actuator.command_speed(vid, speed, source)
+                self._commanded[vid] = (act, plan, speed, name is not None)
+            if not acted:
+                act.failsafe_since_s = None
+            elif act.failsafe_since_s is None:
+                act.failsafe_since_s = t
             self._guided_cav_commands(snap, act, actuator)
 
     def _track_tails(self, snap: "Snapshot") -> None:
@@ -625,7 +675,7 @@ class PlatoonMethod(Method):
     def _track(self, snap: "Snapshot", actuator: "Actuator") -> None:
         """|SUMO speed - plan speed| of the CAVs commanded last step whose command SUMO kept."""
         overridden = actuator.last_overridden
-        for vid, (act, plan) in self._commanded.items():
+        for vid, (act, plan, commanded, failsafed) in self._commanded.items():
             v = snap.vehicles.get(vid)
             if v is None:
                 continue
@@ -634,10 +684,10 @@ class PlatoonMethod(Method):
                     act.record.lead_overrides += 1
                 else:
                     act.record.trailing_overrides += 1
-                act.record.override_deficit_mps.append(
-                    plan.commanded_speed(vid, snap.time_s) - v.speed_mps)
+                act.record.override_deficit_mps.append(commanded - v.speed_mps)
                 continue
-            act.record.plan_speed_error_mps.append(abs(v.speed_mps - plan.commanded_speed(vid, snap.time_s)))
+            if not failsafed:
+                act.record.plan_speed_error_mps.append(abs(v.speed_mps - plan.commanded_speed(vid, snap.time_s)))
         self._commanded = {}
 
     def on_start(self, context) -> None:
@@ -689,6 +739,10 @@ class PlatoonMethod(Method):
             "tails_crossed_in_green": sum(bool(a) for a in tails),
             "tails_crossed": len(tails),
             "platoon_timing": self.opts["platoon_timing"],
+            "failsafes": dict(self.failsafe_counts) if self.opts["failsafes"] else None,
+            "planned_commands": self.planned_commands,
+            "failsafe_share": (sum(self.failsafe_counts.values()) / self.planned_commands
+                               if self.planned_commands else 0.0),
             "override_steps": len(deficits),
             "override_deficit_median_mps": round(statistics.median(deficits), 4) if deficits else None,
             "platoons": rows,

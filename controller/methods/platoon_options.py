@@ -43,6 +43,10 @@ PLATOON_DEFAULTS: dict[str, Any] = {
     "ahead_windows": False,
     "green_start_margin_s": 0.0,
     "predict_with_plant_p": False,
+    "failsafes": True,
+    "failsafe_margin_m": 0.5,
+    "failsafe_replan_s": None,
+    "safe_gap_margin_m": 1.0,
 }
 
 
@@ -73,6 +77,10 @@ _OPTION_CHECKS: dict[str, tuple[str, float, bool]] = {
     "ahead_windows": ("bool", 0, False),
     "green_start_margin_s": ("non_negative", 0, False),
     "predict_with_plant_p": ("bool", 0, False),
+    "failsafes": ("bool", 0, False),
+    "failsafe_margin_m": ("non_negative", 0, False),
+    "failsafe_replan_s": ("non_negative", 0, True),
+    "safe_gap_margin_m": ("non_negative", 0, False),
 }
 
 
