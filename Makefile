@@ -26,8 +26,12 @@ demo: $(STAMP)
 		--method 1+n+1 --jobs 2 --seed 1 --end 600 --out $(DEMO_OUT)/runs --overwrite
 	$(PY) scripts/report.py $(DEMO_OUT)/runs --out $(DEMO_OUT)/report --overwrite
 
+# The suite on TEST_WORKERS processes (pytest-xdist). --dist loadfile keeps each test file on one worker,
+# so a module-scoped fixture (a SUMO batch, a reproduce run) is built once, not once per worker;
+# tests/conftest.py hands the long files out first. `make test TEST_WORKERS=0` runs it serially.
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 clean-demo:
 	rm -rf $(DEMO_OUT)
