@@ -113,6 +113,8 @@ class PlatoonRecord:
     """Commands of the trailing CAV that a failsafe changed from the plan's speed."""
     failsafe_replans: int = 0
     """Re-plans because a failsafe kept acting for ``failsafe_replan_s``."""
+    plan_latency_s: list[float] = field(default_factory=list)
+    """Simulated computing time of each plan: from its request to the time it was applied [s]."""
 
     @property
     def arrived_in_window(self) -> bool | None:
@@ -144,6 +146,10 @@ class _Active:
     """The members of the platoon snapshot the plan was made for (lead first)."""
     failsafe_since_s: float | None = None
     """Since when a failsafe has changed a command of this platoon's CAVs in every step [s]."""
+    apply_at_s: float = -math.inf
+    """``plan`` is applied from this time on (the plan's request time plus its latency) [s]."""
+    previous_plan: Plan | None = None
+    """The plan the CAVs follow until ``apply_at_s`` (None: they are not commanded until then)."""
 
 
 
@@ -223,6 +229,13 @@ class PlatoonMethod(Method):
         self.problem_recorder = (ProblemRecorder(self.coordinator) if opts["record_problems"]
                                  else None)
         self._blov_params = params
+        latency = opts["plan_latency_s"]
+        self.measured_latency = latency == "measured"
+        """``plan_latency_s`` "measured": a plan takes the solver's wall time (times
+        ``plan_latency_scale``) of simulated time."""
+        self.fixed_latency_s = 0.0 if self.measured_latency else float(latency)
+        self._latency_estimate_s = self.fixed_latency_s
+        """The latency the next plan is computed for: the fixed one, or the last measured."""
         self._commanded: dict[str, tuple[_Active, Plan, float, bool]] = {}
         """CAVs commanded last step: (platoon, plan, command sent, a failsafe changed it)."""
         self._to_release: set[str] = set()
@@ -276,6 +289,25 @@ class PlatoonMethod(Method):
                                            self.coordinator.options.max_horizon_s,
                                            leader=leader, spacing_m=max(spacing, 1.0))
         return AheadTrajectory(vehicle.id, t, x, v, vehicle.length_m)
+
+    def _predicted_platoon(self, snap: "Snapshot", psnap: PlatoonSnapshot, ahead: AheadTrajectory | None,
+                           t_s: float) -> PlatoonSnapshot:
+        """The platoon's state predicted for ``t_s`` (a plan's request time plus its latency): each
+        member by its platoon's current plan when one covers it, else by the free-vehicle prediction
+        queued behind the prediction of the vehicle ahead of it (:meth:`_predict_vehicle`)."""
+        leader, leader_length = ahead, (None if ahead is None else ahead.length_m)
+        out: list[PlanVehicle] = []
+        for pv in psnap.vehicles:
+            v = snap.vehicles[pv.vehicle_id]
+            traj = self._predict_vehicle(snap, v, leader, leader_length)
+            x, speed = traj.at(t_s)
+            x = float(np.ravel(x)[0])
+            if out:                      # keep the order front to back
+                x = min(x, out[-1].position_m - float(leader_length or v.length_m))
+            out.append(PlanVehicle(pv.vehicle_id, pv.kind, x, max(0.0, float(np.ravel(speed)[0])), 0.0))
+            leader, leader_length = traj, v.length_m
+        guided = out[1:-1] if psnap.trailing is not None else out[1:]
+        return PlatoonSnapshot(out[0], tuple(guided), out[-1] if psnap.trailing is not None else None)
 
     def _form(self, snap: "Snapshot", lead: "SnapshotVehicle") -> tuple[Any, list[str]] | None:
         lane = [v for v in snap.approach_vehicles(lead.approach)
@@ -399,7 +431,10 @@ class PlatoonMethod(Method):
                     self._cut_from[vid] = tail_deadline
                 psnap = self._cut(psnap, carried)
             warm = previous.plan.warm_start if previous is not None and previous.following else None
-            plan = self.coordinator.plan(psnap, window, snap.time_s, warm_start=warm, ahead=ahead)
+            t_plan = snap.time_s + self._latency_estimate_s
+            plan_psnap = (psnap if self._latency_estimate_s <= 0.0
+                          else self._predicted_platoon(snap, psnap, ahead, t_plan))
+            plan = self.coordinator.plan(plan_psnap, window, t_plan, warm_start=warm, ahead=ahead)
         except Exception as exc:  # noqa: BLE001 - planning should not raise; never into SUMO
             reason = f"exception:{type(exc).__name__}"
             log.warning("t=%.1f platoon %s: planning raised %s: %s; CAVs follow SUMO", snap.time_s,
@@ -438,6 +473,12 @@ class PlatoonMethod(Method):
         if members_cut:
             self.counts["platoons_cut"] += 1
         rec.plans += 1
+        if self.measured_latency:
+            latency = float(self.opts["plan_latency_scale"]) * max(0.0, float(d.wall_time_s))
+            self._latency_estimate_s = latency
+        else:
+            latency = self.fixed_latency_s
+        rec.plan_latency_s.append(round(latency, 6))
         self.build_ms_total += 1000.0 * d.build_time_s
         if d.iterations >= 0:          # a solve ran (not a fallback decided before solving)
             rec.solve_ms.append(round(1000.0 * d.wall_time_s, 3))
@@ -448,7 +489,10 @@ class PlatoonMethod(Method):
         members = (lead.id, *guided) + ((trailing,) if trailing else ())
         replan = self.opts["replan_period_s"]
         act = _Active(rec, plan, lead.id, trailing, guided, lead.approach, not plan.fallback,
-                      snap.time_s + replan if replan else math.inf, formed_ids=psnap.vehicle_ids)
+                      snap.time_s + replan if replan else math.inf, formed_ids=psnap.vehicle_ids,
+                      apply_at_s=snap.time_s + latency,
+                      previous_plan=(previous.plan if previous is not None and previous.following
+                                     and latency > 0.0 else None))
         if plan.fallback:
             reason = d.fallback_reason or "fallback"
             rec.fallbacks += 1
@@ -621,9 +665,13 @@ class PlatoonMethod(Method):
             if not act.following:
                 continue
             plan = act.plan
+            if t_next < act.apply_at_s - 1e-9:
+                # the plan is still being computed (plan_latency_s): the CAVs keep the previous
+                # plan, or SUMO's model when there was none
+                plan = act.previous_plan
             acted = False
             for vid in (act.lead_id, act.trailing_id):
-                if vid is None or vid not in vehicles:
+                if vid is None or vid not in vehicles or plan is None or vid not in plan.controlled_ids:
                     continue
                 speed = max(0.0, plan.commanded_speed(vid, t_next))
                 if failsafes:
@@ -704,6 +752,7 @@ class PlatoonMethod(Method):
         for act in list(self.active.values()):
             act.record.end_reason = act.record.end_reason or "run_ended"
         solve_ms = [s for r in self.records for s in r.solve_ms]
+        latencies = [x for r in self.records for x in r.plan_latency_s]
         deficits = [d for r in self.records for d in r.override_deficit_mps]
         iters = [i for r in self.records for i in r.iterations if i >= 0]
         arrived = [r.arrived_in_window for r in self.records if r.arrived_in_window is not None]
@@ -739,6 +788,9 @@ class PlatoonMethod(Method):
             "tails_crossed_in_green": sum(bool(a) for a in tails),
             "tails_crossed": len(tails),
             "platoon_timing": self.opts["platoon_timing"],
+            "plan_latency_s": self.opts["plan_latency_s"],
+            "plan_latency_median_s": (round(statistics.median(latencies), 6) if latencies else None),
+            "plan_latency_max_s": round(max(latencies), 6) if latencies else None,
             "failsafes": dict(self.failsafe_counts) if self.opts["failsafes"] else None,
             "planned_commands": self.planned_commands,
             "failsafe_share": (sum(self.failsafe_counts.values()) / self.planned_commands

@@ -18,6 +18,11 @@ __all__ = ["PLATOON_DEFAULTS", "PLATOON_TIMINGS", "check_platoon_options"]
 PLATOON_TIMINGS = ("whole", "lead")
 
 
+#: Largest fixed ``plan_latency_s`` accepted [s]: a plan computed for a state predicted further ahead
+#: than this is a prediction, not a plan from measurements.
+MAX_PLAN_LATENCY_S = 10.0
+
+
 #: Defaults of every option (``method_options`` of the run configuration).
 PLATOON_DEFAULTS: dict[str, Any] = {
     "replan_period_s": None,
@@ -47,6 +52,8 @@ PLATOON_DEFAULTS: dict[str, Any] = {
     "failsafe_margin_m": 0.5,
     "failsafe_replan_s": None,
     "safe_gap_margin_m": 1.0,
+    "plan_latency_s": 0.0,
+    "plan_latency_scale": 1.0,
 }
 
 
@@ -81,6 +88,7 @@ _OPTION_CHECKS: dict[str, tuple[str, float, bool]] = {
     "failsafe_margin_m": ("non_negative", 0, False),
     "failsafe_replan_s": ("non_negative", 0, True),
     "safe_gap_margin_m": ("non_negative", 0, False),
+    "plan_latency_scale": ("positive", 0, False),
 }
 
 
@@ -105,6 +113,11 @@ def check_platoon_options(method: str, opts: Mapping[str, Any]) -> None:
         if not ok:
             raise ConfigError(f"method {method!r}: option {key!r} must be {want}"
                               f"{' or null' if nullable else ''}, got {val!r}")
+    lat = opts["plan_latency_s"]
+    if not (lat == "measured" or (isinstance(lat, (int, float)) and not isinstance(lat, bool)
+                                  and math.isfinite(lat) and 0 <= lat <= MAX_PLAN_LATENCY_S)):
+        raise ConfigError(f"method {method!r}: option 'plan_latency_s' must be a number of seconds "
+                          f"from 0 to {MAX_PLAN_LATENCY_S:g} or \"measured\", got {lat!r}")
     if opts["min_guided"] > opts["max_guided"]:
         raise ConfigError(f"method {method!r}: option 'min_guided' ({opts['min_guided']}) must not "
                           f"exceed 'max_guided' ({opts['max_guided']})")
