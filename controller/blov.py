@@ -93,12 +93,13 @@ class BlovDriver:
         return frozenset(self._controlled | self._controlled_cavs)
 
     def step(self, snapshot: "Snapshot", actuator: "Actuator") -> None:
-        """The HDVs' BLOV step (nothing unless ``hdvs``)."""
+        """The HDVs' BLOV step (nothing unless ``hdvs``): one vector computation for all of them."""
         self.last_accel = {}
         if not self.hdvs:
             return
         zones = self.zones
-        chosen = [v for v in snapshot.vehicles.values() if v.kind == "HDV" and v.zone in zones]
+        c = snapshot.cols()
+        chosen = [i for i, (k, z) in enumerate(zip(c.kinds, c.zones)) if k == "HDV" and z in zones]
         self._controlled = self._drive(snapshot, actuator, chosen, self._controlled, None)
 
     def step_cavs(self, snapshot: "Snapshot", actuator: "Actuator") -> None:
@@ -113,25 +114,30 @@ class BlovDriver:
             return
         zones = self.zones
         holder = actuator.holder
-        chosen = [v for v in snapshot.vehicles.values()
-                  if v.kind == "CAV" and v.zone in zones and holder.get(v.id, BLOV_SOURCE) == BLOV_SOURCE]
+        c = snapshot.cols()
+        chosen = [i for i, (vid, k, z) in enumerate(zip(c.ids, c.kinds, c.zones))
+                  if k == "CAV" and z in zones and holder.get(vid, BLOV_SOURCE) == BLOV_SOURCE]
         before = actuator.commands[BLOV_SOURCE]
         self._controlled_cavs = self._drive(snapshot, actuator, chosen, self._controlled_cavs, holder)
         self.cav_commands += actuator.commands[BLOV_SOURCE] - before
 
-    def _drive(self, snapshot: "Snapshot", actuator: "Actuator", chosen: list, previous: set[str],
+    def _drive(self, snapshot: "Snapshot", actuator: "Actuator", chosen: list[int], previous: set[str],
                holder: dict[str, str] | None) -> set[str]:
-        now = {v.id for v in chosen}
+        """BLOV commands for the snapshot's vehicles at column indices ``chosen``; releases those of
+        ``previous`` no longer chosen (if ``holder`` is given: only if BLOV still holds them)."""
+        c = snapshot.cols()
+        col_ids = c.ids
+        ids = [col_ids[i] for i in chosen]
+        now = set(ids)
         for vid in previous - now:
             if vid in snapshot.vehicles and (holder is None or holder.get(vid) == BLOV_SOURCE):
                 actuator.release(vid)
-        if not chosen:
+        if not ids:
             return now
-        accel, command = blov_speed_commands(np.array([v.speed_mps for v in chosen]),
-                                             np.array([v.headway_front_m for v in chosen]),
-                                             np.array([v.headway_back_m for v in chosen]),
-                                             self.params, snapshot.step_length_s)
-        ids = [v.id for v in chosen]
+        pick = np.array(chosen, dtype=np.intp)
+        accel, command = blov_speed_commands(np.array(c.speed_mps)[pick], np.array(c.headway_front_m)[pick],
+                                             np.array(c.headway_back_m)[pick], self.params,
+                                             snapshot.step_length_s)
         actuator.command_speeds(ids, command.tolist(), BLOV_SOURCE)
         self.last_accel.update(zip(ids, accel.tolist()))
         return now

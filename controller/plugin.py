@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -34,7 +35,10 @@ from controller.recorder import Recorder
 from controller.signal import vehicle_green_windows
 from controller.snapshot import FUEL_EXIT_DISTANCE_M, Snapshot, SnapshotReader, ZoneLayout
 
-__all__ = ["ControllerListener", "SUMO_DEFAULT_LANE_CHANGE_MODE"]
+__all__ = ["ControllerListener", "SUMO_DEFAULT_LANE_CHANGE_MODE", "STEP_PHASES"]
+
+#: phases of one controller step timed in :attr:`ControllerListener.step_profile_s`
+STEP_PHASES = ("sumo", "snapshot", "actuator_bind", "recorder", "lane_lock", "blov", "method", "faults")
 
 #: SUMO's default laneChangeMode
 SUMO_DEFAULT_LANE_CHANGE_MODE = 1621
@@ -107,6 +111,10 @@ class ControllerListener(traci.StepListener):
         self._started = False
         self.snapshot: Snapshot | None = None
         self.steps = 0
+        self.step_profile_s: dict[str, float] = dict.fromkeys(STEP_PHASES, 0.0)
+        """Wall time [s] spent per phase of :meth:`step` (:data:`STEP_PHASES`), summed over the run;
+        ``sumo`` is the time between two calls (SUMO's step and the caller's loop)."""
+        self._left_s: float | None = None
         spec = parse_faults(faults)
         self.faults = FaultInjector(sim, spec) if spec is not None else None
 
@@ -129,18 +137,28 @@ class ControllerListener(traci.StepListener):
 
     def step(self, t: float = 0) -> bool:
         """One controller step; called by SUMO's step manager after every ``simulationStep``."""
+        clock = time.perf_counter
+        t0 = clock()
+        prof = self.step_profile_s
+        if self._left_s is not None:
+            prof["sumo"] += t0 - self._left_s
         if not self._started:
             self._start()
         snap = self.reader.read()
         self.snapshot = snap
         self.steps += 1
+        t1 = clock()
         self.actuator.bind(snap)
+        t2 = clock()
         if self.recorder is not None:
             self.recorder.update(snap)
+        t3 = clock()
         if self._cz_lc_mode is not None:
             self._lock_lanes(snap)
+        t4 = clock()
         if self.blov is not None:
             self.blov.step(snap, self.actuator)
+        t5 = clock()
         method = self.method
         msnap, mact = snap, self.actuator
         if self.faults is not None:     # state loss/latency: only the method sees a degraded state
@@ -150,10 +168,21 @@ class ControllerListener(traci.StepListener):
             method.on_control(msnap, mact)
             period = method.control_period_s
             self._next_control_s = snap.time_s + period if period else -math.inf
+        t6 = clock()
         if self.faults is not None:
             self.faults.apply(snap, self.actuator, method)
+        t7 = clock()
         if self.blov is not None:
             self.blov.step_cavs(snap, self.actuator)     # after every other source's commands
+        t8 = clock()
+        prof["snapshot"] += t1 - t0
+        prof["actuator_bind"] += t2 - t1
+        prof["recorder"] += t3 - t2
+        prof["lane_lock"] += t4 - t3
+        prof["blov"] += (t5 - t4) + (t8 - t7)
+        prof["method"] += t6 - t5
+        prof["faults"] += t7 - t6
+        self._left_s = t8
         return True
 
     def faults_summary(self) -> dict[str, Any]:
@@ -176,7 +205,8 @@ class ControllerListener(traci.StepListener):
         return self.method.on_finish()
 
     def summary(self) -> dict[str, Any]:
-        """Steps, speed commands and overrides per source (``blov``, method names)."""
+        """Steps, speed commands and overrides per source (``blov``, method names), and
+        ``step_profile_s`` (wall time per phase of the step, a timing: it differs between runs)."""
         s = self.actuator.summary()
         blov_cmd = s["commands"].get(BLOV_SOURCE, 0)
         blov_ovr = s["overrides"].get(BLOV_SOURCE, 0)
@@ -185,4 +215,5 @@ class ControllerListener(traci.StepListener):
                "blov_override_share": blov_ovr / blov_cmd if blov_cmd else 0.0}
         if self.blov_uncommanded_cavs:
             out["blov_cav_commands"] = self.blov.cav_commands if self.blov is not None else 0
+        out["step_profile_s"] = dict(self.step_profile_s)
         return out

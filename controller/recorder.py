@@ -189,11 +189,16 @@ class Recorder:
         if snapshot.span:
             self._update_span(snapshot.span, snapshot.exit_span_m, t, dt)
         self.exit_span_m = snapshot.exit_span_m
-        for v in vehicles.values():
-            if v.speed_mps < idle_v and v.dist_to_stop_m > 0:
-                rec = records.get(v.id)
+        cols = snapshot.cols()
+        if cols.ids:
+            # idling: one vector comparison (NaN distances, off the approaches, compare False)
+            idle = np.flatnonzero((np.array(cols.speed_mps) < idle_v) & (np.array(cols.dist_to_stop_m) > 0))
+            ids, kinds, type_ids = cols.ids, cols.kinds, cols.type_ids
+            for i in idle.tolist():
+                vid = ids[i]
+                rec = records.get(vid)
                 if rec is None:
-                    rec = records[v.id] = VehicleRecord(v.id, v.kind, v.type_id, t)
+                    rec = records[vid] = VehicleRecord(vid, kinds[i], type_ids[i], t)
                 rec.idle_s += dt
         self._fuel_dt.extend([dt] * (len(cz_recs) - len(self._fuel_dt)))
         if len(cz_recs) >= self.FUEL_BATCH or len(self._post_recs) >= self.FUEL_BATCH:

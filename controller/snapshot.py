@@ -31,6 +31,7 @@ import traci.constants as tc
 from controller.errors import InputError
 
 __all__ = ["CAV", "HDV", "OZ", "CZ", "MZ", "KIND_PARAM", "FUEL_EXIT_DISTANCE_M", "SnapshotVehicle", "SpanSample",
+           "VehicleColumns",
            "Snapshot", "ZoneSpec", "ZoneLayout", "SnapshotReader", "kind_of_type"]
 
 log = logging.getLogger(__name__)
@@ -88,6 +89,37 @@ class SnapshotVehicle(NamedTuple):
     type_id: str
 
 
+class VehicleColumns(NamedTuple):
+    """The vehicles of one snapshot as columns: one list per :class:`SnapshotVehicle` field, in the
+    same order (element ``i`` of every list belongs to vehicle ``ids[i]``), for vectorised consumers
+    (BLOV, the recorder). Made by :meth:`Snapshot.cols` with one transpose, at most once per snapshot."""
+
+    ids: tuple[str, ...]
+    kinds: tuple[str, ...]
+    lanes: tuple[str, ...]
+    lane_pos_m: tuple[float, ...]
+    dist_to_stop_m: tuple[float, ...]
+    speed_mps: tuple[float, ...]
+    accel_mps2: tuple[float, ...]
+    zones: tuple[str, ...]
+    approaches: tuple[str, ...]
+    leader_ids: tuple[str, ...]
+    headway_front_m: tuple[float, ...]
+    follower_ids: tuple[str, ...]
+    headway_back_m: tuple[float, ...]
+    length_m: tuple[float, ...]
+    min_gap_m: tuple[float, ...]
+    type_ids: tuple[str, ...]
+
+    @classmethod
+    def from_vehicles(cls, vehicles: Mapping[str, SnapshotVehicle]) -> "VehicleColumns":
+        """Columns of a mapping of vehicles, in its iteration order."""
+        values = vehicles.values()
+        if not values:
+            return cls(*(() for _ in cls._fields))
+        return cls._make(zip(*values))
+
+
 class SpanSample(NamedTuple):
     """A vehicle past the stop line, for the recorder's fuel span (SI units)."""
 
@@ -119,6 +151,18 @@ class Snapshot:
     the reader keeps observing on the exit lanes (in this mapping only)."""
     exit_span_m: float = 0.0
     """How far past the stop line vehicles are observed [m] (:data:`FUEL_EXIT_DISTANCE_M`); 0: no span."""
+    _cols: Any = field(default=None, repr=False, compare=False)
+    """Cache of :meth:`cols`: (the vehicles mapping it was made from, its columns)."""
+
+    def cols(self) -> VehicleColumns:
+        """:attr:`vehicles` as :class:`VehicleColumns`; made once per snapshot (a derived snapshot with
+        other ``vehicles``, e.g. a fault view made by ``dataclasses.replace``, makes its own)."""
+        cached = self._cols
+        if cached is not None and cached[0] is self.vehicles:
+            return cached[1]
+        columns = VehicleColumns.from_vehicles(self.vehicles)
+        object.__setattr__(self, "_cols", (self.vehicles, columns))
+        return columns
 
     def in_zone(self, zone: str) -> list[SnapshotVehicle]:
         """Vehicles whose zone is ``zone`` (``OZ``, ``CZ``, ``MZ``)."""

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -75,3 +76,16 @@ def test_benchmark_sim_only_runs_the_chosen_methods(tmp_path):
     assert set(sim["runs"]) == {"plain_sumo", "snapshot_only", "none"}
     assert sim["runs"]["none"]["sim_s"] == 60.0
     assert sim["runs"]["none"]["collisions"] == 0
+    # the per-step profile: ms per step by phase, the phases within the run's wall time
+    prof = sim["step_profile_ms"]
+    assert set(prof) == {"plain_sumo", "snapshot_only", "none"}
+    for name, row in prof.items():
+        assert row["total"] == pytest.approx(1e3 * sim["runs"][name]["wall_s"] / 600)
+        assert all(v >= 0 for k, v in row.items() if k != "other")
+        assert sum(v for k, v in row.items() if k != "total") == pytest.approx(row["total"])
+    from controller.plugin import STEP_PHASES
+    assert set(STEP_PHASES) <= set(prof["none"])
+    assert prof["none"]["snapshot"] > 0 and prof["none"]["blov"] > 0 and prof["none"]["recorder"] > 0
+    assert prof["snapshot_only"]["snapshot"] > 0
+    assert all(sim["cpu_ratio_to_plain"][m] > 0 for m in ("snapshot_only", "none"))
+    assert "per-step profile [ms per step]" in proc.stdout

@@ -31,8 +31,9 @@ second of a four-approach steady flow (500 veh/h per approach, MPR 0.5; one hour
 ``--quick``) at 0.1 s steps for plain SUMO (same command line, no controller) and for ``none``,
 ``1+n``, ``1+n+1``, ``1+n+1`` with a 2 s receding horizon, and ``1+n+1`` with the 2 s check
 re-planning only off the plan (1 m, 0.5 m/s tolerances), one after another, each in a fresh
-process, with its ratio to plain SUMO and its peak resident memory; and the wall time of the same
-batch at ``--jobs 1`` and ``--jobs 2``.
+process, with its ratio to plain SUMO (wall and CPU time), its peak resident memory and its per-step
+profile (ms per step in SUMO, the snapshot read, the actuator, the recorder, BLOV, the method); and
+the wall time of the same batch at ``--jobs 1`` and ``--jobs 2``.
 
 ``--no-ocp`` skips the solver part, ``--sim-methods`` picks the throughput runs (e.g. the
 one-hour runs without the hour-long receding-horizon run).
@@ -69,6 +70,7 @@ from cloud_coordinator.benchmark import advance_snapshot, paper_instance
 from cloud_coordinator.ocp import OcpOptions
 from cloud_coordinator.pso import PenaltyObjective, particle_swarm
 from controller.analysis.simbench import SIM_METHODS, batch_scaling, simulation_throughput
+from controller.plugin import STEP_PHASES
 
 #: the repository (for the commit recorded with the results)
 ROOT = Path(__file__).resolve().parents[2]
@@ -434,9 +436,14 @@ def print_sim(sim: dict, batch: dict) -> None:
         print(f"{name:<16} {r['wall_s']:>8.1f} {r['sim_s_per_wall_s']:>13.1f} {ratio:>8.2f} "
               f"{r['peak_rss_mb']:>8.0f} {_fmt(r.get('plans')):>6} {_fmt(r.get('fallbacks')):>9} "
               f"{_fmt(r.get('solve_s_total'), '.1f'):>9} {_fmt(r.get('build_s_total'), '.1f'):>9}")
+    cpu = sim.get("cpu_ratio_to_plain") or {}
+    if cpu:
+        print("CPU time (the processes' own, less sensitive to other load) x plain: "
+              + ", ".join(f"{name} {ratio:.2f}" for name, ratio in cpu.items()))
     print("(snapshot_only: plain SUMO read every step by the controller's snapshot reader, no "
           "control; solves_s: all solver calls; builds_s: building OCPs and solvers, once per "
           "platoon structure; the rest of wall_s is SUMO, the snapshot, BLOV and the plan checks)")
+    print_step_profile(sim.get("step_profile_ms") or {})
     for name, r in sim["runs"].items():
         st = r.get("solve_times")
         if st and st["count"]:
@@ -449,6 +456,19 @@ def print_sim(sim: dict, batch: dict) -> None:
     print(f"batch of {batch['n_runs']} x {batch['end_s']:.0f} s ({batch['method']}): --jobs 1 "
           f"{batch['jobs1_wall_s']:.1f} s, --jobs 2 {batch['jobs2_wall_s']:.1f} s "
           f"(speed-up {batch['speedup_jobs2']:.2f})")
+
+
+def print_step_profile(profile: dict) -> None:
+    """The per-step profile table: ms per simulation step by phase (simbench.step_profile)."""
+    if not profile:
+        return
+    phases = [p for p in ("sumo", *STEP_PHASES[1:], "other", "total")
+              if any(p in row for row in profile.values())]
+    print("\nper-step profile [ms per step]: sumo = SUMO's step (and the run loop), snapshot = the "
+          "state read, method = on_step/on_control, other = start-up and output")
+    print(f"{'run':<16} " + " ".join(f"{p[:13]:>13}" for p in phases))
+    for name, row in profile.items():
+        print(f"{name:<16} " + " ".join(f"{_fmt(row.get(p), '.3f'):>13}" for p in phases))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,6 +12,11 @@ compare across machines.
   costs before any control, the floor under every controlled run;
 - *none / 1+n / 1+n+1 / 1+n+1_receding / 1+n+1_triggered* (event-triggered receding horizon): :func:`controller.runs.runner.run_one` on the same demand
   (snapshot, BLOV for HDVs, method, metrics and run folder included).
+
+Each run also reports its CPU time (``cpu_s``, the process's own: less sensitive than the wall time to
+other work on a shared machine, with ``cpu_ratio_to_plain``) and a per-step profile
+(:func:`step_profile`: ms per step in SUMO, the snapshot read, the actuator, the recorder, BLOV, the
+method, ...; from :attr:`controller.plugin.ControllerListener.step_profile_s`).
 """
 
 from __future__ import annotations
@@ -53,6 +58,7 @@ import json, sys, time
 sys.path.insert(0, {root!r})
 spec = json.loads({spec!r})
 t0 = time.perf_counter()
+c0 = time.process_time()
 if spec["kind"] == "plain":
     import libsumo
     libsumo.start(spec["cmd"])
@@ -68,12 +74,16 @@ elif spec["kind"] == "snapshot":
     libsumo.start(spec["cmd"])
     reader = SnapshotReader(libsumo, ZoneLayout.from_json(spec["zones"]))
     end = spec["end_s"]
+    read_s = 0.0
+    clock = time.perf_counter
     while libsumo.simulation.getTime() < end - 1e-6 and libsumo.simulation.getMinExpectedNumber() > 0:
         libsumo.simulationStep()
+        r0 = clock()
         reader.read()
+        read_s += clock() - r0
     sim_s = libsumo.simulation.getTime()
     libsumo.close()
-    extra = {{}}
+    extra = {{"step_profile_s": {{"snapshot": read_s}}}}
 else:
     from controller.runs.config import RunConfig
     from controller.runs.runner import RunSpec, run_one
@@ -89,15 +99,17 @@ else:
               "fallbacks": mm.get("fallbacks"), "fallback_reasons": mm.get("fallback_reasons"),
               "solve_ms_median": mm.get("solve_ms_median"),
               "solve_s_total": (mm["solve_ms_total"] / 1e3) if "solve_ms_total" in mm else None,
-              "build_s_total": (mm["build_ms_total"] / 1e3) if "build_ms_total" in mm else None}}
+              "build_s_total": (mm["build_ms_total"] / 1e3) if "build_ms_total" in mm else None,
+              "step_profile_s": m["control"].get("step_profile_s")}}
     if "platoons" in mm:
         from controller.analysis.simbench import solve_time_summary
         extra["solve_times"] = solve_time_summary(
             [ms for row in mm["platoons"] for ms in row.get("solve_ms", [])])
 wall = time.perf_counter() - t0
+cpu = time.process_time() - c0
 # VmHWM (this process image's peak resident set): ru_maxrss would carry the parent's peak over exec
 peak_kb = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM:"))
-print("RESULT " + json.dumps({{"wall_s": wall, "sim_s": sim_s, "peak_rss_mb": peak_kb / 1024.0, **extra}}))
+print("RESULT " + json.dumps({{"wall_s": wall, "cpu_s": cpu, "sim_s": sim_s, "peak_rss_mb": peak_kb / 1024.0, **extra}}))
 """
 
 
@@ -185,8 +197,34 @@ def simulation_throughput(end_s: float = 3600.0, step_s: float = 0.1, seed: int 
         "runs": results,
         "ratio_to_plain": {name: results[name]["wall_s"] / plain["wall_s"]
                            for name in ("snapshot_only", *methods)},
+        "cpu_ratio_to_plain": {name: results[name]["cpu_s"] / plain["cpu_s"]
+                               for name in ("snapshot_only", *methods)},
+        "step_profile_ms": step_profile(results, step_s),
         "peak_rss_mb": {name: results[name]["peak_rss_mb"] for name in results},
     }
+
+
+def step_profile(results: dict[str, dict[str, Any]], step_s: float) -> dict[str, dict[str, float]]:
+    """Per-step profile [ms per simulation step] of each run: the controller's phases
+    (``controller.plugin.STEP_PHASES``: ``sumo`` is SUMO's step and the run loop between two controller
+    steps), ``other`` the rest of the run's wall time (start-up, SUMO's start and close, writing the run
+    folder; for plain SUMO all of it is ``sumo``) and ``total`` the wall time, all divided by the
+    number of steps simulated."""
+    out: dict[str, dict[str, float]] = {}
+    for name, r in results.items():
+        steps = r["sim_s"] / step_s
+        if not steps:
+            continue
+        phases = dict(r.get("step_profile_s") or {})
+        if name == "plain_sumo":
+            phases = {"sumo": r["wall_s"]}
+        elif name == "snapshot_only":
+            phases = {"sumo": r["wall_s"] - phases.get("snapshot", 0.0), **phases}
+        row = {k: 1e3 * v / steps for k, v in phases.items()}
+        row["other"] = 1e3 * (r["wall_s"] - sum(phases.values())) / steps
+        row["total"] = 1e3 * r["wall_s"] / steps
+        out[name] = row
+    return out
 
 
 def batch_scaling(n_runs: int = 4, end_s: float = 300.0, method: str = "1+n+1") -> dict[str, Any]:
