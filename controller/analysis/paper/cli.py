@@ -23,7 +23,7 @@ EPILOG = """\
 Writes DIR/paper_comparison.md (our figures beside the paper's, with the command, run sizes, seeds and
 the differences), DIR/paper_comparison.json, DIR/figures/*.png and the run folders under DIR/runs/.
 --quick is the short version the tests use (6-vehicle platoons, 1 seed, phases 45 and 60 s, Fig. 6 at
-20/30 s greens; about a minute on 2 cores). The full study (14 phases x 5 rows x 3 seeds plus Figs. 6-10)
+30/40 s greens; about a minute on 2 cores). The full study (14 phases x 5 rows x 3 seeds plus Figs. 6-10)
 takes of the order of an hour with --jobs 2; --parts table2 sweep runs the tables and the sweep only.
 An existing DIR holding results is refused unless --overwrite; everything is written into a temporary
 sibling and renamed at the end. Exit status: 0 all runs completed, 1 some run failed (reported in

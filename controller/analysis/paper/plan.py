@@ -120,9 +120,10 @@ class ExperimentSizes:
 
     @classmethod
     def quick_sizes(cls, **changes: Any) -> "ExperimentSizes":
-        # the most expensive runs are the controlled ones with several platoons (Fig. 6): 2 platoons
+        # the most expensive runs are the controlled ones with several platoons (Fig. 6; at a 20 s green
+        # 1+n+1 cuts and re-plans most, 6 times the CPU of a 30 s green): 2 platoons, 30 and 40 s greens
         base = cls(quick=True, seeds=(1,), size=6, cycles=1, sweep_phases_s=(60.0, PAPER_PHASE_S),
-                   fig6_greens_s=(20.0, 30.0), fig6_size=6, fig6_cycles=2, fig6_seeds=(1,),
+                   fig6_greens_s=(30.0, 40.0), fig6_size=6, fig6_cycles=2, fig6_seeds=(1,),
                    fig6_spacing_s=30.0,
                    sens_ps=(0.85, 0.95), sens_sizes=(6,), sens_cycles=1, sens_seeds=(1,),
                    cz_lengths_m=(250.0, 300.0), cz_size=6, cz_cycles=1, cz_seed=1,
