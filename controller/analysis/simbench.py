@@ -100,7 +100,7 @@ else:
               "solve_ms_median": mm.get("solve_ms_median"),
               "solve_s_total": (mm["solve_ms_total"] / 1e3) if "solve_ms_total" in mm else None,
               "build_s_total": (mm["build_ms_total"] / 1e3) if "build_ms_total" in mm else None,
-              "step_profile_s": m["control"].get("step_profile_s")}}
+              "step_profile_s": m["timing"].get("step_profile_s")}}
     if "platoons" in mm:
         from controller.analysis.simbench import solve_time_summary
         extra["solve_times"] = solve_time_summary(

@@ -272,7 +272,9 @@ def run_one(spec: RunSpec) -> Path:
             "sim_end_s": result["sim_time_s"],
             **aggregate(rows, recorder),
             "safety": stats,
-            "control": result["summary"],
+            # a timing, not a result: it goes with the other timings, so that the same seed and
+            # inputs give the same metrics outside "timing"
+            "control": {k: v for k, v in result["summary"].items() if k != "step_profile_s"},
             "method_metrics": result["method_metrics"],
             "faults": listener.faults_summary(),
             "config": config.to_dict(),
@@ -281,7 +283,8 @@ def run_one(spec: RunSpec) -> Path:
             "sumo_command": cmd,
             "timing": {"started_utc": started.isoformat(timespec="seconds"),
                        "wall_time_s": round(wall, 3),
-                       "steps_per_s": round(result["summary"]["steps"] / wall, 1) if wall > 0 else None},
+                       "steps_per_s": round(result["summary"]["steps"] / wall, 1) if wall > 0 else None,
+                       "step_profile_s": result["summary"].get("step_profile_s")},
         }
         # SUMO ran with absolute paths; the records name the run folder's files relative to it
         metrics = record_metrics(_clean_nan(metrics), final, staging=work_dir, tree_root=_tree_root(spec))
