@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from controller.methods.platoon import NO_TIME_BUDGET_S
+
 ROOT = Path(__file__).resolve().parent.parent
 NET = ROOT / "sumo_scenarios" / "intersection" / "intersection.net.xml"
 METHODS = ("none", "1+n", "1+n+1", "glosa")
@@ -208,7 +210,7 @@ def test_receding_horizon_replans_with_warm_start(receding_runs):
                for p in mm["platoons"])
     # every coordinator call was recorded, the replans with the plan that gave their warm start
     header, problems = read_problems(folder / "plan_problems.jsonl")
-    assert header["method"] == "1+n+1" and header["options"]["time_budget_s"] == 10.0
+    assert header["method"] == "1+n+1" and header["options"]["time_budget_s"] == NO_TIME_BUDGET_S
     assert len(problems) == mm["plan_problems"] == mm["plans"]
     # a re-plan re-forms the platoon from its own members (none leave in this run), and a
     # platoon whose members are unchanged is re-solved warm

@@ -111,7 +111,7 @@ def test_exact_cav_states_reaches_the_coordinator():
     ("max_guided", True, "an integer >= 0,"),
     ("min_guided", 1.5, "an integer >= 0,"),
     ("max_retries", -1, "an integer >= 0,"),
-    ("time_budget_s", True, "a number > 0,"),
+    ("time_budget_s", True, "a number > 0 or null"),
     ("replan_period_s", True, "a number > 0 or null"),
     ("missed_window_s", float("inf"), "a number > 0,"),
     ("max_iter", -1, "an integer >= 0 or null"),

@@ -48,6 +48,9 @@ log = logging.getLogger(__name__)
 #: file (in the run folder) of the plan problems recorded with the option ``record_problems``
 PROBLEMS_FILE = "plan_problems.jsonl"
 
+#: wall-clock budget of a plan [s] when the option ``time_budget_s`` is null: in effect none
+NO_TIME_BUDGET_S = 1e6
+
 #: actuator source tag of BLOV commands for guided CAVs
 GUIDED_CAV_SOURCE = "blov_guided_cav"
 
@@ -180,7 +183,9 @@ class PlatoonMethod(Method):
         if opts["cost_scale"] is not None:
             ocp_kwargs["cost_scale"] = float(opts["cost_scale"])
         ocp = OcpOptions(**ocp_kwargs)
-        budget = float(opts["time_budget_s"])
+        # no budget: no wall-clock limit, so that the same seed and inputs give the same results on
+        # any machine under any load (a solve is bounded by max_iter instead)
+        budget = NO_TIME_BUDGET_S if opts["time_budget_s"] is None else float(opts["time_budget_s"])
         self.coordinator = Coordinator(params, self.coordinator_method,
                                        CoordinatorOptions(ocp=ocp, solver=SolverOptions(
                                            max_wall_time_s=budget, **({} if mi is None else {"max_iter": mi})),
