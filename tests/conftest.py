@@ -44,3 +44,26 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     # every worker sends the controller the same order (xdist checks the collections are identical).
     if os.environ.get("PYTEST_XDIST_WORKER"):
         items.sort(key=_rank)
+
+
+@pytest.fixture(autouse=True)
+def _python_sigint_handler():
+    """Every test starts with Python's own SIGINT handler, and the one found is put back after it.
+
+    Tests of Ctrl-C (in-process, and in subprocesses, which inherit an ignored SIGINT) need it. Under
+    pytest-xdist a worker's SIGINT behaved as ignored after other files had run in it (the Ctrl-C
+    tests of staging and solvers failed there with "DID NOT RAISE KeyboardInterrupt", and a Ctrl-C'd
+    batch subprocess ran to its end, but all passed alone), so no test may depend on what an earlier
+    one left."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
