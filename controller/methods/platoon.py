@@ -678,21 +678,20 @@ class PlatoonMethod(Method):
             for vid in (act.lead_id, act.trailing_id):
                 if vid is None or vid not in vehicles or plan is None or vid not in plan.controlled_ids:
                     continue
-                speed = max(0.0, plan.commanded_speed(vid, t_next))
+                planned = max(0.0, plan.commanded_speed(vid, t_next))
+                speed, name = planned, None
                 if failsafes:
-                    speed, name = apply_failsafes(speed, vehicles[vid], snap, self.params, margin)
+                    speed, name = apply_failsafes(planned, vehicles[vid], snap, self.params, margin)
                     if name is not None:
-                        log.debug("t=%.1f platoon %s: %s %s changed %s's command %.2f -> %.2f m/s "
-                                  "(leader %s)", t, act.lead_id, "failsafe", name, vid,
-                                  plan.commanded_speed(vid, t_next), speed, vehicles[vid].leader_id)
+                        log.debug("t=%.1f platoon %s: failsafe %s changed %s's command %.2f -> %.2f m/s "
+                                  "(leader %s)", t, act.lead_id, name, vid, planned, speed,
+                                  vehicles[vid].leader_id)
                         acted = True
                         self.failsafe_counts[name] += 1
                         if vid == act.lead_id:
                             act.record.lead_failsafe_steps += 1
                         else:
                             act.record.trailing_failsafe_steps += 1
-                else:
-                    name = None
                 self.planned_commands += 1
                 actuator.command_speed(vid, speed, source)
                 self._commanded[vid] = (act, plan, speed, name is not None)
