@@ -35,7 +35,15 @@ def _start_batch(out: Path, *extra: str) -> subprocess.Popen:
          str(PLATOONS), "--method", "1+n+1", "--end", "1500", "--jobs", "1", "--no-progress",
          "--out", str(out), *extra],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        start_new_session=True)
+        start_new_session=True, preexec_fn=_terminal_signals)
+
+
+def _terminal_signals() -> None:
+    """The batch starts as from a terminal: SIGINT and SIGTERM not ignored, whatever the test
+    process had (a child inherits an ignored signal, and the batch and its runs keep it ignored;
+    under pytest-xdist a Ctrl-C'd batch once ran its first run to the end)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _wait_for_partial(out: Path, timeout_s: float = 60.0) -> None:
