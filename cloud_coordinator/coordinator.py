@@ -20,6 +20,7 @@ from .ahead import AheadTrajectory
 from .dynamics import PlatoonModel
 from .models import terminal_velocity
 from .feedback import follow_accel, trailing_reference_headway
+from .interrupts import raise_if_interrupted
 from .ocp import OcpOptions, OcpTrajectory, PlatoonOCP
 from .params import Params
 from .platoon import PlatoonSnapshot
@@ -319,6 +320,7 @@ class Coordinator:
             return self._finish(snapshot, model, ocp, res, x_init, t_grid, t_f, build_time,
                                 t_start, ahead, ahead_xv)
         except Exception as exc:  # noqa: BLE001 - never propagate into the simulation loop
+            raise_if_interrupted(exc)       # a Ctrl-C inside a C call: not a failed plan
             log.warning("plan for platoon %s failed: %s: %s", snapshot.lead.vehicle_id,
                         type(exc).__name__, exc)
             return self._fallback(snapshot, model, x_init, t_now_s, t_f,
@@ -400,7 +402,8 @@ class Coordinator:
         t_grid = t_now_s + np.linspace(0.0, horizon, N + 1)
         try:
             ahead_xv = self.ahead_on_grid(ahead, t_grid)
-        except Exception:  # noqa: BLE001 - a bad ahead must not break the fallback
+        except Exception as exc:  # noqa: BLE001 - a bad ahead must not break the fallback
+            raise_if_interrupted(exc)
             ahead_xv = None
         for k in range(N):
             v = x[m:]

@@ -20,6 +20,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .interrupts import raise_if_interrupted
 from .ocp import PlatoonOCP
 from .shooting import ShootingOCP, StagewiseCollocationOCP
 
@@ -194,6 +195,10 @@ def _signals_passed_through():
             if not noted:
                 raise
             # ours, escaped outside CasADi's call: delivered below as the signal it was
+        except Exception:
+            if not noted:
+                raise
+            # ours, turned by the extension into an error of its own: delivered below
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
@@ -220,6 +225,7 @@ def _run_nlpsol(name: str, solver: Any, args: dict[str, Any], status_of, n_g: in
         lam_g = np.asarray(sol["lam_g"]).reshape(-1)
         f = float(sol["f"])
     except Exception as exc:  # noqa: BLE001 - a solver crash becomes a status
+        raise_if_interrupted(exc)
         log.warning("%s raised %s: %s", name, type(exc).__name__, exc)
         status, iters, t_solver = f"exception:{type(exc).__name__}", -1, np.nan
         w, lam_x, lam_g, f = w0, np.zeros_like(w0), np.zeros(n_g), np.nan

@@ -40,8 +40,8 @@ def _start_batch(out: Path, *extra: str) -> subprocess.Popen:
 
 def _terminal_signals() -> None:
     """The batch starts as from a terminal: SIGINT and SIGTERM not ignored, whatever the test
-    process had (a child inherits an ignored signal, and the batch and its runs keep it ignored;
-    under pytest-xdist a Ctrl-C'd batch once ran its first run to the end)."""
+    process had (a child inherits an ignored signal, and the batch and its runs keep it ignored).
+    A signal landing inside a CasADi call is tests/test_interrupt_chain.py's case."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 

@@ -22,6 +22,7 @@ from cloud_coordinator import AheadTrajectory, Coordinator, SignalWindow, form_p
 from cloud_coordinator.platoon import PlatoonSnapshot
 from cloud_coordinator.timing import platoon_green_timing
 from cloud_coordinator.coordinator import CoordinatorOptions, Plan
+from cloud_coordinator.interrupts import raise_if_interrupted
 from cloud_coordinator.models import ov_backward_free, ov_forward_free
 from cloud_coordinator.ocp import OcpOptions
 from cloud_coordinator.problems import ProblemRecorder
@@ -441,6 +442,7 @@ class PlatoonMethod(Method):
                           else self._predicted_platoon(snap, psnap, ahead, t_plan))
             plan = self.coordinator.plan(plan_psnap, window, t_plan, warm_start=warm, ahead=ahead)
         except Exception as exc:  # noqa: BLE001 - planning should not raise; never into SUMO
+            raise_if_interrupted(exc)
             reason = f"exception:{type(exc).__name__}"
             log.warning("t=%.1f platoon %s: planning raised %s: %s; CAVs follow SUMO", snap.time_s,
                         lead.id, type(exc).__name__, exc)

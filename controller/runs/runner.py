@@ -25,6 +25,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
+from cloud_coordinator.interrupts import raise_if_interrupted
 from controller.actuator import CommandOutcome
 from controller.plugin import ControllerListener
 from controller.runs.config import RunConfig
@@ -191,6 +192,7 @@ def _simulate(config: RunConfig, prep: PreparedScenario, cmd: list[str], work_di
     except Exception as exc:
         with contextlib.suppress(Exception):
             sim.close()
+        raise_if_interrupted(exc)            # a Ctrl-C inside a C call is not a failed run
         raise SimulationError(f"{prep.sumocfg}: simulation failed: {_sumo_error_line(work_dir, exc)}") from None
     try:
         sim.close()
@@ -362,6 +364,7 @@ def execute_run(spec: RunSpec) -> RunResult:
     except ControllerError as exc:
         return RunResult(name, False, None, str(exc), time.perf_counter() - t0)
     except Exception as exc:  # an unexpected bug: still one line, with the type
+        raise_if_interrupted(exc)
         log.exception("run %s failed", name)
         return RunResult(name, False, None, f"{type(exc).__name__}: {exc}".splitlines()[0],
                          time.perf_counter() - t0)
