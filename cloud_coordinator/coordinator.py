@@ -161,6 +161,15 @@ class Plan:
     def controlled_ids(self) -> tuple[str, ...]:
         return (self.lead_id,) if self.trailing_id is None else (self.lead_id, self.trailing_id)
 
+    @property
+    def control_variation_mps2(self) -> float:
+        """Mean |u_k - u_(k-1)| [m/s^2] of the controlled CAVs' planned accelerations: near 0 for
+        a smooth plan, several m/s^2 for one that chatters between its bounds (a symptom of soft
+        rows that cannot all be met, e.g. eq. 16 against the safe gap)."""
+        steps = [np.abs(np.diff(np.asarray(u, float))) for u in (self.lead_accel, self.trailing_accel)
+                 if u is not None and len(u) > 1]
+        return float(np.mean(np.concatenate(steps))) if steps else 0.0
+
     def commanded_speed(self, vehicle_id: str, t_abs_s: float) -> float:
         """Planned speed [m/s] of a controlled CAV at absolute time ``t_abs_s``.
 

@@ -26,8 +26,11 @@ def instance(n, seed=0):
 
 
 def coordinator(backend="ipopt", transcription="collocation"):
+    # the paper's eq. 16 (no band above the safe gap): on this instance both transcriptions find
+    # the same optimum; with the default band they stop at two local optima (J 148.6k by
+    # collocation, 165.4k by multiple shooting, measured at the commit that added the band)
     return Coordinator(PRM, "1+n+1", CoordinatorOptions(
-        ocp=OcpOptions(transcription=transcription), time_budget_s=30.0,
+        ocp=OcpOptions(transcription=transcription, trailing_gap_band_m=None), time_budget_s=30.0,
         solver=SolverOptions(backend=backend, max_wall_time_s=30.0)))
 
 

@@ -22,6 +22,7 @@ from cloud_coordinator import AheadTrajectory, Coordinator, SignalWindow, form_p
 from cloud_coordinator.platoon import PlatoonSnapshot
 from cloud_coordinator.timing import platoon_green_timing
 from cloud_coordinator.coordinator import CoordinatorOptions, Plan
+from cloud_coordinator.approach import earliest_arrival_s
 from cloud_coordinator.interrupts import raise_if_interrupted
 from cloud_coordinator.models import ov_backward_free, ov_forward_free
 from cloud_coordinator.ocp import OcpOptions
@@ -30,6 +31,7 @@ from cloud_coordinator.solvers import SolverOptions
 from cloud_coordinator.platoon import GUIDANCE_MARGIN_M, PlanVehicle
 
 from controller.blov import blov_speed_commands
+from controller.methods.approach_advice import ApproachAdvisor
 from controller.errors import ConfigError
 from controller.methods.base import Method, register_method
 from controller.methods.failsafes import FAILSAFES, apply_failsafes
@@ -89,6 +91,8 @@ class PlatoonRecord:
     solve_ms: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
     max_soft_violation: float = 0.0
+    max_control_variation_mps2: float = 0.0
+    """Largest :attr:`Plan.control_variation_mps2` of the platoon's optimised plans (chattering)."""
     lead_cross_s: float | None = None
     """When the lead actually crossed the stop line (entered the junction) [s]."""
     end_reason: str = ""
@@ -246,6 +250,11 @@ class PlatoonMethod(Method):
         """CAVs commanded last step: (platoon, plan, command sent, a failsafe changed it)."""
         self._to_release: set[str] = set()
         """CAVs of a platoon whose re-plan fell back: handed back to SUMO at the next commands."""
+        self.advisor = (ApproachAdvisor(params, self.headway_time_s, self.guided_free_speed,
+                                        float(opts["oz_advice_min_speed_mps"]), -self.yellow_pass_s,
+                                        float(opts["failsafe_margin_m"]), bool(opts["failsafes"]))
+                        if opts["oz_advice"] else None)
+        """OZ approach advice (option ``oz_advice``), None when off."""
 
     # --- helpers ------------------------------------------------------------------------------
     def _plan_vehicle(self, v: "SnapshotVehicle") -> PlanVehicle:
@@ -341,13 +350,7 @@ class PlatoonMethod(Method):
         prm = self.params
         if cap is None:
             cap = min(prm.v_max_mps, 0.5 * (prm.v_max_mps + self.coordinator.v_star))
-        d = max(0.0, float(lead.dist_to_stop_m))
-        v0 = min(max(0.0, float(lead.speed_mps)), cap)
-        a = prm.a_max_mps2
-        d_acc = (cap * cap - v0 * v0) / (2.0 * a)
-        if d_acc >= d:
-            return (-v0 + math.sqrt(v0 * v0 + 2.0 * a * d)) / a
-        return (cap - v0) / a + (d - d_acc) / cap
+        return earliest_arrival_s(float(lead.dist_to_stop_m), float(lead.speed_mps), cap, prm.a_max_mps2)
 
     def _signal_window(self, snap: "Snapshot", lead: "SnapshotVehicle", ahead: AheadTrajectory | None,
                        members: "list[SnapshotVehicle]") -> tuple[SignalWindow, float, float, int, float] | None:
@@ -492,6 +495,9 @@ class PlatoonMethod(Method):
             rec.iterations.append(int(d.iterations))
         if d.violations:
             rec.max_soft_violation = max(rec.max_soft_violation, max(d.violations.values()))
+        if not plan.fallback:
+            rec.max_control_variation_mps2 = max(rec.max_control_variation_mps2,
+                                                 round(plan.control_variation_mps2, 4))
         # the trailing CAV of a 1+n platoon is not controlled and stays free to lead its own
         members = (lead.id, *guided) + ((trailing,) if trailing else ())
         replan = self.opts["replan_period_s"]
@@ -664,6 +670,8 @@ class PlatoonMethod(Method):
             if v is not None and v.kind == CAV:
                 actuator.release(vid)
         self._to_release = set()
+        if self.advisor is not None and self.context is not None:
+            self.advisor.step(snap, self.context.signal_windows, actuator, self.member_of)
         t_next = t + snap.step_length_s
         source = self.name
         failsafes = bool(self.opts["failsafes"])
@@ -803,6 +811,8 @@ class PlatoonMethod(Method):
                                if self.planned_commands else 0.0),
             "override_steps": len(deficits),
             "override_deficit_median_mps": round(statistics.median(deficits), 4) if deficits else None,
+            "oz_advice": self.advisor is not None,
+            **({} if self.advisor is None else self.advisor.metrics()),
             "platoons": rows,
             **({} if self.problem_recorder is None else
                {"plan_problems": len(self.problem_recorder.problems)}),

@@ -54,6 +54,8 @@ PLATOON_DEFAULTS: dict[str, Any] = {
     "safe_gap_margin_m": 1.0,
     "plan_latency_s": 0.0,
     "plan_latency_scale": 1.0,
+    "oz_advice": False,
+    "oz_advice_min_speed_mps": 5.0,
 }
 
 
@@ -89,6 +91,8 @@ _OPTION_CHECKS: dict[str, tuple[str, float, bool]] = {
     "failsafe_replan_s": ("non_negative", 0, True),
     "safe_gap_margin_m": ("non_negative", 0, False),
     "plan_latency_scale": ("positive", 0, False),
+    "oz_advice": ("bool", 0, False),
+    "oz_advice_min_speed_mps": ("positive", 0, False),
 }
 
 

@@ -1,0 +1,60 @@
+"""The pure part of the OZ approach advice (cloud_coordinator/approach.py): point-queue crossing
+times on green windows and the advised constant speed."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from cloud_coordinator.approach import advised_approach_speed, earliest_arrival_s, queue_crossing_times
+
+
+def test_earliest_arrival_cruises_or_accelerates():
+    assert earliest_arrival_s(300.0, 15.0, 15.0, 3.0) == pytest.approx(20.0)
+    # from a stop: 2.5 s at 3 m/s^2 to 7.5 m/s covers 9.375 m, then cruise
+    assert earliest_arrival_s(100.0, 0.0, 7.5, 3.0) == pytest.approx(2.5 + (100 - 9.375) / 7.5)
+    # too short to reach the cruise speed: d = v0 t + a t^2 / 2
+    t = earliest_arrival_s(6.0, 0.0, 15.0, 3.0)
+    assert 1.5 * t * t == pytest.approx(6.0)
+    assert earliest_arrival_s(0.0, 10.0, 15.0, 3.0) == 0.0
+
+
+def test_a_lone_vehicle_crosses_free_in_a_green_and_at_its_start_in_a_red():
+    free = queue_crossing_times(0.0, [300.0], [15.0], [(0.0, 40.0)], 2.0, 15.0, 3.0)
+    assert free == [pytest.approx(20.0)]
+    red = queue_crossing_times(0.0, [300.0], [15.0], [(35.0, 65.0)], 2.0, 15.0, 3.0)
+    assert red == [pytest.approx(35.0)]
+
+
+def test_a_queue_discharges_one_headway_apart_and_the_rest_waits_for_the_next_green():
+    d = [10.0, 20.0, 30.0, 40.0]
+    times = queue_crossing_times(0.0, d, [0.0] * 4, [(10.0, 14.5), (50.0, 80.0)], 2.0, 15.0, 3.0)
+    assert times[0] == pytest.approx(10.0)
+    assert times[1] == pytest.approx(12.0) and times[2] == pytest.approx(14.0)
+    assert times[3] == pytest.approx(50.0)              # 16 s is past the green's end
+    # a negative end margin lets a vehicle cross that long into the yellow
+    late = queue_crossing_times(0.0, d, [0.0] * 4, [(10.0, 14.5), (50.0, 80.0)], 2.0, 15.0, 3.0,
+                                end_margin_s=-2.0)
+    assert late[3] == pytest.approx(16.0)
+
+
+def test_per_vehicle_cruise_speeds_and_past_the_last_window():
+    times = queue_crossing_times(0.0, [120.0, 150.0], [12.0, 15.0], [(0.0, 100.0)], 1.0,
+                                 [12.0, 15.0], 3.0)
+    assert times == [pytest.approx(10.0), pytest.approx(11.0)]   # held one headway behind
+    beyond = queue_crossing_times(0.0, [300.0], [15.0], [(0.0, 5.0)], 2.0, 15.0, 3.0)
+    assert beyond == [pytest.approx(20.0)]                # no later green known: unconstrained
+    with pytest.raises(ValueError, match="headway_s"):
+        queue_crossing_times(0.0, [1.0], [1.0], [(0.0, 5.0)], 0.0, 15.0, 3.0)
+    with pytest.raises(ValueError, match="v_cruise_mps"):
+        queue_crossing_times(0.0, [1.0, 2.0], [1.0, 1.0], [(0.0, 5.0)], 1.0, [15.0], 3.0)
+
+
+def test_the_advised_speed_reaches_the_line_at_the_crossing_time():
+    assert advised_approach_speed(600.0, 0.0, 60.0, 15.0, 5.0) == pytest.approx(10.0)
+    assert advised_approach_speed(600.0, 0.0, 40.5, 15.0, 5.0) is None    # within 0.5 m/s of free
+    assert advised_approach_speed(600.0, 0.0, 200.0, 15.0, 5.0) == 5.0    # never crawls
+    assert advised_approach_speed(600.0, 10.0, 10.0, 15.0, 5.0) is None   # late already
+    assert advised_approach_speed(0.0, 0.0, 10.0, 15.0, 5.0) is None
+    assert not math.isnan(advised_approach_speed(1e4, 0.0, 1e4, 15.0, 0.5))

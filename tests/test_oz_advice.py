@@ -1,0 +1,64 @@
+"""Approach advice in the OZ (method option ``oz_advice``) in real SUMO, through the batch runner:
+CAVs that would meet a red are slowed before the CZ, so they stop less, with SUMO's safety
+counts zero. Bundled flows (500 veh/h per approach, MPR 0.5, 600 s), real IPOPT plans."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+from cloud_coordinator import Params
+from controller.errors import ConfigError
+from controller.methods import create_method
+
+ROOT = Path(__file__).resolve().parent.parent
+FLOWS = ROOT / "sumo_scenarios" / "intersection" / "flows.rou.xml"
+
+
+def _run(tmp_path: Path, name: str, options: dict) -> Path:
+    cfg = tmp_path / f"{name}.json"
+    cfg.write_text(json.dumps({"method_options": options}))
+    out = tmp_path / name
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "run_batch.py"), "--no-progress",
+                           "--scenario", "intersection", "--demand", str(FLOWS), "--method", "1+n+1",
+                           "--config", str(cfg), "--out", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    (folder,) = [p for p in out.iterdir() if p.is_dir() and not p.name.startswith(".")]
+    return folder
+
+
+def _cav_stops_per_trip(folder: Path) -> float:
+    trips = [t for t in ET.parse(str(folder / "tripinfo.xml")).getroot().iter("tripinfo")
+             if t.get("vType") == "CAV" and float(t.get("arrival")) >= 0]
+    assert len(trips) > 100
+    return sum(float(t.get("waitingCount")) for t in trips) / len(trips)
+
+
+@pytest.mark.sumo
+def test_advised_cavs_stop_less_and_nothing_unsafe_is_added(tmp_path):
+    plain = _run(tmp_path, "plain", {})
+    advised = _run(tmp_path, "advised", {"oz_advice": True})
+    m = json.loads((advised / "metrics.json").read_text())
+    mm = m["method_metrics"]
+    assert mm["oz_advice"] is True and mm["oz_advised_vehicles"] > 20
+    assert mm["oz_advice_commands"] > 0
+    assert json.loads((plain / "metrics.json").read_text())["method_metrics"]["oz_advice"] is False
+    for folder in (plain, advised):
+        stats = ET.parse(str(folder / "statistics.xml")).getroot()
+        safety = stats.find("safety")
+        assert int(safety.get("collisions")) == 0 and int(safety.get("emergencyBraking")) == 0
+        assert int(stats.find("teleports").get("total")) == 0
+    assert _cav_stops_per_trip(advised) < 0.8 * _cav_stops_per_trip(plain)
+
+
+@pytest.mark.parametrize("key, value", [("oz_advice", "yes"), ("oz_advice_min_speed_mps", 0.0),
+                                        ("oz_advice_min_speed_mps", float("nan"))])
+def test_bad_advice_options_are_refused_naming_the_option(key, value):
+    with pytest.raises(ConfigError, match=key):
+        create_method("1+n+1", Params(), {key: value})
