@@ -133,7 +133,8 @@ class Plan:
     Accelerations are per interval (length N, held constant between nodes); speeds [m/s] and
     positions [m, x = -(distance to the stop line)] are per node (N+1). ``trailing_*`` is None
     when no trailing CAV is controlled. ``guided_positions`` / ``guided_speeds`` are (N+1, n)
-    predictions of the guided vehicles ``guided_ids``.
+    predictions of the guided vehicles ``guided_ids``. ``v_star`` is the terminal speed the plan
+    used (eq. 13's v*, unless :meth:`Coordinator.plan` was given another).
     """
 
     method: str
@@ -285,30 +286,38 @@ class Coordinator:
         return x - length, v
 
     def plan(self, snapshot: PlatoonSnapshot, signal: SignalWindow, t_now_s: float,
-             warm_start: WarmStart | None = None, *, ahead: AheadTrajectory | None = None) -> Plan:
+             warm_start: WarmStart | None = None, *, ahead: AheadTrajectory | None = None,
+             terminal_speed_mps: float | None = None) -> Plan:
         """Plan the platoon's CAVs from ``t_now_s`` to t_f (steps: cloud_coordinator/README.md, "Coordinator.plan").
 
         ``ahead``: predicted trajectory of the vehicle directly ahead of the lead, or None.
-        Raises :class:`CoordinatorError` only for an ``ahead`` of the wrong type."""
+        ``terminal_speed_mps``: the terminal speed of eq. 9 and 21-22 for this plan (None: v* of
+        eq. 13, the paper's; :attr:`Plan.v_star` records the one used).
+        Raises :class:`CoordinatorError` only for an ``ahead`` of the wrong type, or a terminal
+        speed that is not in (0, v_max]."""
         t_start = time.perf_counter()
         if ahead is not None and not isinstance(ahead, AheadTrajectory):
             raise CoordinatorError(f"ahead: expected an AheadTrajectory or None, got "
                                    f"{type(ahead).__name__}")
+        v_term = self.v_star if terminal_speed_mps is None else float(terminal_speed_mps)
+        if not (0.0 < v_term <= self.params.v_max_mps + 1e-9):
+            raise CoordinatorError(f"terminal_speed_mps: must be in (0, v_max = "
+                                   f"{self.params.v_max_mps:g}], got {terminal_speed_mps!r}")
         model = self.model_for(snapshot)
         members = self._members(snapshot, model)
         x_init = np.concatenate([[v.position_m for v in members], [v.speed_mps for v in members]])
         t_f = np.nan
         build_time = 0.0
         try:
-            tt = terminal_time(-snapshot.lead.position_m, t_now_s, signal, self.v_star, self.params)
+            tt = terminal_time(-snapshot.lead.position_m, t_now_s, signal, v_term, self.params)
             t_f = tt.t_f_s
             horizon = t_f - t_now_s
             if horizon < self.options.min_horizon_s:
                 return self._fallback(snapshot, model, x_init, t_now_s, t_f, "horizon_too_short",
-                                      t_start, ahead=ahead)
+                                      t_start, ahead=ahead, v_term=v_term)
             if horizon > self.options.max_horizon_s:
                 return self._fallback(snapshot, model, x_init, t_now_s, t_f, "horizon_too_long",
-                                      t_start, ahead=ahead)
+                                      t_start, ahead=ahead, v_term=v_term)
             backend, build_time = self.solver_for(model)
             ocp = backend.ocp
             key = self._key(model)
@@ -320,27 +329,28 @@ class Coordinator:
                 guess = _shift(ocp, warm_start, t_grid, x_init, ahead_xv)
                 lam_x, lam_g = warm_start.lam_x, warm_start.lam_g
             else:
-                guess = ocp.initial_guess(x_init, horizon, self.v_star, ahead_xv)
+                guess = ocp.initial_guess(x_init, horizon, v_term, ahead_xv)
             warm_built = getattr(backend, "warm_build_time_s", 0.0)
-            res = backend.solve(x_init, horizon, self.v_star, ocp.pack(guess), lam_x, lam_g,
+            res = backend.solve(x_init, horizon, v_term, ocp.pack(guess), lam_x, lam_g,
                                 ahead=ahead_xv)
             # a back-end that built its warm-start instance in this call
             build_time += getattr(backend, "warm_build_time_s", 0.0) - warm_built
             return self._finish(snapshot, model, ocp, res, x_init, t_grid, t_f, build_time,
-                                t_start, ahead, ahead_xv)
+                                t_start, ahead, ahead_xv, v_term)
         except Exception as exc:  # noqa: BLE001 - never propagate into the simulation loop
             raise_if_interrupted(exc)       # a Ctrl-C inside a C call: not a failed plan
             log.warning("plan for platoon %s failed: %s: %s", snapshot.lead.vehicle_id,
                         type(exc).__name__, exc)
             return self._fallback(snapshot, model, x_init, t_now_s, t_f,
                                   f"exception:{type(exc).__name__}: {exc}", t_start,
-                                  build_time=build_time, ahead=ahead)
+                                  build_time=build_time, ahead=ahead, v_term=v_term)
 
     def _finish(self, snapshot, model, ocp: PlatoonOCP, res: SolveResult, x_init, t_grid, t_f,
-                build_time, t_start, ahead=None, ahead_xv=None) -> Plan:
+                build_time, t_start, ahead=None, ahead_xv=None, v_term=None) -> Plan:
+        v_term = self.v_star if v_term is None else v_term
         horizon = t_grid[-1] - t_grid[0]
         traj = ocp.unpack(res.w)
-        p = ocp.parameters(horizon, self.v_star, ahead_xv)
+        p = ocp.parameters(horizon, v_term, ahead_xv)
         terms = {k: float(v) for k, v in ocp.terms_function(w=res.w, p=p).items()}
         soft = {k: float(np.max(v, initial=0.0))
                 for k, v in ocp.violations(traj.states, ahead_xv).items()}
@@ -363,14 +373,14 @@ class Coordinator:
         if reason is not None:
             log.info("platoon %s: fallback (%s)", snapshot.lead.vehicle_id, reason)
             return self._fallback(snapshot, model, x_init, t_grid[0], t_f, reason, t_start,
-                                  diag=diag, ahead=ahead)
+                                  diag=diag, ahead=ahead, v_term=v_term)
         warm = WarmStart(self._key(model), tuple(v.vehicle_id for v in self._members(snapshot, model)),
                          t_grid, traj, res.lam_x, res.lam_g)
         return self._make_plan(snapshot, model, t_grid, traj.states, traj.controls, t_f, diag,
-                               False, warm, ahead)
+                               False, warm, ahead, v_term)
 
     def _make_plan(self, snapshot, model, t_grid, states, controls, t_f, diag, fallback,
-                   warm, ahead=None) -> Plan:
+                   warm, ahead=None, v_term=None) -> Plan:
         xs, vs = model.split(states)
         m, n = model.n_vehicles, model.n_guided
         trailing = model.has_trailing
@@ -384,11 +394,12 @@ class Coordinator:
             trailing_speed=vs[:, m - 1].copy() if trailing else None,
             trailing_position=xs[:, m - 1].copy() if trailing else None,
             guided_positions=xs[:, 1:1 + n].copy(), guided_speeds=vs[:, 1:1 + n].copy(),
-            v_star=self.v_star, t_f=float(t_f), diagnostics=diag, fallback=fallback,
+            v_star=self.v_star if v_term is None else v_term, t_f=float(t_f), diagnostics=diag,
+            fallback=fallback,
             warm_start=warm, ahead_id=None if ahead is None else ahead.vehicle_id)
 
     def _fallback(self, snapshot, model, x_init, t_now_s, t_f, reason, t_start, diag=None,
-                  build_time=0.0, ahead=None) -> Plan:
+                  build_time=0.0, ahead=None, v_term=None) -> Plan:
         prm = self.params
         horizon = (t_f - t_now_s) if np.isfinite(t_f) and t_f - t_now_s > 0 else np.nan
         if not np.isfinite(horizon) or horizon < self.options.min_horizon_s or \
@@ -439,7 +450,7 @@ class Coordinator:
         diag = Diagnostics(**{**diag.__dict__, "fallback_reason": reason,
                               "total_time_s": time.perf_counter() - t_start})
         return self._make_plan(snapshot, model, t_grid, states_arr, controls_arr,
-                               t_f if np.isfinite(t_f) else t_grid[-1], diag, True, None, ahead)
+                               t_f if np.isfinite(t_f) else t_grid[-1], diag, True, None, ahead, v_term)
 
 
 def _fuel_smoothing_error(model: PlatoonModel, traj: OcpTrajectory, horizon: float,

@@ -70,6 +70,8 @@ class PlanProblem:
         recorded: outcome in the recording run (``status``, ``iterations``, ``warm_started``,
             ``wall_time_ms``, ``fallback``, ``fallback_reason``); informative, not used by
             :func:`replay`.
+        terminal_speed_mps: the plan's own terminal speed, or None for v* (files written before
+            this field have none).
     """
 
     index: int
@@ -79,6 +81,7 @@ class PlanProblem:
     ahead: AheadTrajectory | None = None
     warm_from: int | None = None
     recorded: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    terminal_speed_mps: float | None = None
 
     @property
     def structure(self) -> tuple[int, bool]:
@@ -99,6 +102,7 @@ class PlanProblem:
                 "speed_mps": [float(v) for v in a.speed_mps], "length_m": a.length_m},
             "warm_from": self.warm_from,
             "recorded": dict(self.recorded),
+            "terminal_speed_mps": self.terminal_speed_mps,
         }
 
     @classmethod
@@ -120,8 +124,13 @@ class PlanProblem:
         t_now = float(d["t_now_s"])
         if not math.isfinite(t_now):
             raise ValueError(f"t_now_s: must be finite, got {t_now!r}")
+        terminal = d.get("terminal_speed_mps")
+        if terminal is not None:
+            terminal = float(terminal)
+            if not math.isfinite(terminal) or terminal <= 0:
+                raise ValueError(f"terminal_speed_mps: must be a number > 0 or null, got {terminal!r}")
         return cls(index, t_now, snap, SignalWindow(**d["signal"]), ahead, warm_from,
-                   dict(d.get("recorded") or {}))
+                   dict(d.get("recorded") or {}), terminal)
 
 
 def _vehicle_dict(v: PlanVehicle) -> dict[str, Any]:
@@ -162,7 +171,8 @@ class ProblemRecorder:
         self._plan_index: dict[int, tuple[weakref.ref, int]] = {}
 
     def record(self, snapshot: PlatoonSnapshot, signal: SignalWindow, t_now_s: float,
-               warm_start: Any, ahead: AheadTrajectory | None, plan: Plan | None) -> PlanProblem:
+               warm_start: Any, ahead: AheadTrajectory | None, plan: Plan | None,
+               terminal_speed_mps: float | None = None) -> PlanProblem:
         index = len(self.problems)
         warm_from = None
         if warm_start is not None:
@@ -174,7 +184,8 @@ class ProblemRecorder:
             "status": d.status, "iterations": int(d.iterations), "warm_started": bool(d.warm_started),
             "wall_time_ms": round(1e3 * float(d.wall_time_s), 3), "fallback": bool(plan.fallback),
             "fallback_reason": d.fallback_reason}
-        problem = PlanProblem(index, float(t_now_s), snapshot, signal, ahead, warm_from, recorded)
+        problem = PlanProblem(index, float(t_now_s), snapshot, signal, ahead, warm_from, recorded,
+                              None if terminal_speed_mps is None else float(terminal_speed_mps))
         self.problems.append(problem)
         if plan is not None and plan.warm_start is not None:
             key = id(plan.warm_start)
@@ -294,7 +305,8 @@ def replay(problems: Sequence[PlanProblem], coordinator: Coordinator,
                 continue
             prev = plans.get(prob.warm_from)
             warm = None if prev is None else prev.warm_start
-        plan = coordinator.plan(prob.snapshot, prob.signal, prob.t_now_s, warm, ahead=prob.ahead)
+        plan = coordinator.plan(prob.snapshot, prob.signal, prob.t_now_s, warm, ahead=prob.ahead,
+                                terminal_speed_mps=prob.terminal_speed_mps)
         plans[prob.index] = plan
         d = plan.diagnostics
         objective = float(sum(d.objective_terms.values())) if d.objective_terms else math.nan

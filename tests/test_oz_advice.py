@@ -1,6 +1,8 @@
 """Approach advice in the OZ (method option ``oz_advice``) in real SUMO, through the batch runner:
 CAVs that would meet a red are slowed before the CZ, so they stop less, with SUMO's safety
-counts zero. Bundled flows (500 veh/h per approach, MPR 0.5, 600 s), real IPOPT plans."""
+counts zero; and the terminal speed of platoons without guided vehicles, the prediction of a
+vehicle ahead that drives faster than v*. Bundled flows (500 veh/h per approach, MPR 0.5, 600 s),
+real IPOPT plans."""
 
 from __future__ import annotations
 
@@ -55,10 +57,37 @@ def test_advised_cavs_stop_less_and_nothing_unsafe_is_added(tmp_path):
         assert int(safety.get("collisions")) == 0 and int(safety.get("emergencyBraking")) == 0
         assert int(stats.find("teleports").get("total")) == 0
     assert _cav_stops_per_trip(advised) < 0.8 * _cav_stops_per_trip(plain)
+    # option unguided_terminal_speed "own" (default): a platoon with no guided vehicle is planned
+    # to its lead's speed at formation (at least v*, at most v_max); one with guided ones to v*
+    prm = Params()
+    v_star = create_method("1+n+1", prm).coordinator.v_star
+    rows = json.loads((plain / "metrics.json").read_text())["method_metrics"]["platoons"]
+    lone = [r for r in rows if not r["guided_ids"] and r["plans"]]
+    guided = [r for r in rows if r["guided_ids"] and r["plans"]]
+    assert len(lone) > 20 and guided
+    for r in lone:
+        assert r["v_star_mps"] == pytest.approx(min(max(v_star, r["lead_speed_mps"]), prm.v_max_mps))
+    assert any(r["v_star_mps"] > v_star + 0.5 for r in lone)
+    assert all(r["v_star_mps"] == pytest.approx(v_star) for r in guided)
 
 
 @pytest.mark.parametrize("key, value", [("oz_advice", "yes"), ("oz_advice_min_speed_mps", 0.0),
-                                        ("oz_advice_min_speed_mps", float("nan"))])
+                                        ("oz_advice_min_speed_mps", float("nan")),
+                                        ("ahead_keeps_speed", 1), ("unguided_terminal_speed", "fast")])
 def test_bad_advice_options_are_refused_naming_the_option(key, value):
     with pytest.raises(ConfigError, match=key):
         create_method("1+n+1", Params(), {key: value})
+
+
+def test_a_vehicle_ahead_faster_than_v_star_is_predicted_to_keep_its_speed():
+    from types import SimpleNamespace
+    ahead = SimpleNamespace(id="a", dist_to_stop_m=250.0, speed_mps=14.0, min_gap_m=2.5, length_m=5.0)
+    snap = SimpleNamespace(time_s=100.0)
+    speeds = {}
+    for keep in (True, False):
+        method = create_method("1+n+1", Params(), {"ahead_keeps_speed": keep})
+        traj = method._predict_vehicle(snap, ahead, None, None)     # no signal known: green now
+        speeds[keep] = float(traj.at(110.0)[1])
+    v_star = create_method("1+n+1", Params()).coordinator.v_star
+    assert speeds[True] == pytest.approx(14.0, abs=0.05)
+    assert speeds[False] == pytest.approx(v_star, abs=0.3) and v_star < 13.0

@@ -51,3 +51,19 @@ def test_the_papers_form_is_still_available_and_the_band_is_checked():
     assert plan.diagnostics.violations.get("trailing_gap_max", 0.0) > 0.5
     with pytest.raises(ValueError, match="trailing_gap_band_m"):
         OcpOptions(trailing_gap_band_m=-1.0)
+
+
+def test_a_plan_can_be_given_its_own_terminal_speed():
+    from cloud_coordinator import CoordinatorError
+    coord = Coordinator(Params(), "1+n", CoordinatorOptions())
+    lone = PlatoonSnapshot(PlanVehicle("lone", VehicleKind.CAV, -300.0, 13.5, 0.0), (), None)
+    window = SignalWindow(60.0, 30.0, 90.0)             # green now until 30 s
+    default = coord.plan(lone, window, 0.0)
+    own = coord.plan(lone, window, 0.0, terminal_speed_mps=13.5)
+    assert not default.fallback and not own.fallback
+    assert default.v_star == pytest.approx(coord.v_star) and own.v_star == 13.5
+    assert default.lead_speed[-1] == pytest.approx(coord.v_star, abs=0.2)
+    assert own.lead_speed[-1] == pytest.approx(13.5, abs=0.2)
+    assert own.t_f < default.t_f               # eq. 21-22 with the faster terminal speed
+    with pytest.raises(CoordinatorError, match="terminal_speed_mps"):
+        coord.plan(lone, window, 0.0, terminal_speed_mps=99.0)

@@ -85,6 +85,7 @@ class PlatoonRecord:
     """Start of the green window of the last plan (after the platoon-ahead guard) [s]."""
     window_end_s: float
     v_star_mps: float
+    """Terminal speed of the last plan [m/s] (v*, or the lead's own with no guided vehicle)."""
     plans: int = 0
     fallbacks: int = 0
     fallback_reasons: list[str] = field(default_factory=list)
@@ -299,8 +300,13 @@ class PlatoonMethod(Method):
         else:
             green = info.windows[0][0]
         spacing = (leader_length_m or 0.0) + float(vehicle.min_gap_m)
+        target = self.coordinator.v_star
+        if self.opts["ahead_keeps_speed"]:
+            # a vehicle cruising faster than v* keeps its speed (SUMO drives it at its own desired
+            # speed); predicted towards v*, it held the leads behind it back
+            target = min(max(target, float(vehicle.speed_mps)), float(self.params.v_max_mps))
         t, x, v = free_vehicle_prediction(snap.time_s, -float(vehicle.dist_to_stop_m),
-                                           float(vehicle.speed_mps), green, self.coordinator.v_star,
+                                           float(vehicle.speed_mps), green, target,
                                            self.coordinator.options.max_horizon_s,
                                            leader=leader, spacing_m=max(spacing, 1.0))
         return AheadTrajectory(vehicle.id, t, x, v, vehicle.length_m)
@@ -443,7 +449,14 @@ class PlatoonMethod(Method):
             t_plan = snap.time_s + self._latency_estimate_s
             plan_psnap = (psnap if self._latency_estimate_s <= 0.0
                           else self._predicted_platoon(snap, psnap, ahead, t_plan))
-            plan = self.coordinator.plan(plan_psnap, window, t_plan, warm_start=warm, ahead=ahead)
+            terminal = None
+            if not psnap.guided and self.opts["unguided_terminal_speed"] == "own":
+                # nobody to guide: eq. 13's v* is the guided HDVs' equilibrium; a plan to it only
+                # slowed lone CAVs from their own speed (+2 s in the CZ, +2.5 g per trip, flows)
+                own = previous.record.lead_speed_mps if previous is not None else float(lead.speed_mps)
+                terminal = min(max(self.coordinator.v_star, own), float(self.params.v_max_mps))
+            plan = self.coordinator.plan(plan_psnap, window, t_plan, warm_start=warm, ahead=ahead,
+                                         terminal_speed_mps=terminal)
         except Exception as exc:  # noqa: BLE001 - planning should not raise; never into SUMO
             raise_if_interrupted(exc)
             reason = f"exception:{type(exc).__name__}"
@@ -462,7 +475,7 @@ class PlatoonMethod(Method):
                 return True
             return False
         if self.problem_recorder is not None:
-            self.problem_recorder.record(psnap, window, snap.time_s, warm, ahead, plan)
+            self.problem_recorder.record(psnap, window, snap.time_s, warm, ahead, plan, terminal)
         self.counts["plans"] += 1
         d = plan.diagnostics
         ids = psnap.vehicle_ids
@@ -478,6 +491,7 @@ class PlatoonMethod(Method):
             rec = previous.record
             rec.trailing_id, rec.guided_ids = trailing, list(guided)
             rec.t_f_s, rec.window_start_s, rec.window_end_s = float(plan.t_f), g, r
+            rec.v_star_mps = float(plan.v_star)
             self._release_members(previous, keep=set(ids))
         rec.tail_id, rec.tail_deadline_s, rec.members_cut = ids[-1], float(tail_deadline), members_cut
         if members_cut:

@@ -18,6 +18,11 @@ __all__ = ["PLATOON_DEFAULTS", "PLATOON_TIMINGS", "check_platoon_options"]
 PLATOON_TIMINGS = ("whole", "lead")
 
 
+#: Terminal speed of a platoon without guided vehicles (option ``unguided_terminal_speed``): "own" =
+#: the lead's speed when the platoon forms (at least v*, at most v_max); "v_star" = eq. 13's v*.
+UNGUIDED_TERMINAL_SPEEDS = ("own", "v_star")
+
+
 #: Largest fixed ``plan_latency_s`` accepted [s]: a plan computed for a state predicted further ahead
 #: than this is a prediction, not a plan from measurements.
 MAX_PLAN_LATENCY_S = 10.0
@@ -46,6 +51,8 @@ PLATOON_DEFAULTS: dict[str, Any] = {
     "exact_cav_states": True,
     "platoon_timing": "whole",
     "ahead_windows": False,
+    "ahead_keeps_speed": True,
+    "unguided_terminal_speed": "own",
     "green_start_margin_s": 0.0,
     "predict_with_plant_p": False,
     "failsafes": True,
@@ -84,6 +91,7 @@ _OPTION_CHECKS: dict[str, tuple[str, float, bool]] = {
     "exact_cav_states": ("bool", 0, False),
     "platoon_timing": ("choice", 0, False),
     "ahead_windows": ("bool", 0, False),
+    "ahead_keeps_speed": ("bool", 0, False),
     "green_start_margin_s": ("non_negative", 0, False),
     "predict_with_plant_p": ("bool", 0, False),
     "failsafes": ("bool", 0, False),
@@ -117,6 +125,10 @@ def check_platoon_options(method: str, opts: Mapping[str, Any]) -> None:
         if not ok:
             raise ConfigError(f"method {method!r}: option {key!r} must be {want}"
                               f"{' or null' if nullable else ''}, got {val!r}")
+    if opts["unguided_terminal_speed"] not in UNGUIDED_TERMINAL_SPEEDS:
+        raise ConfigError(f"method {method!r}: option 'unguided_terminal_speed' must be "
+                          + " or ".join(repr(c) for c in UNGUIDED_TERMINAL_SPEEDS)
+                          + f", got {opts['unguided_terminal_speed']!r}")
     lat = opts["plan_latency_s"]
     if not (lat == "measured" or (isinstance(lat, (int, float)) and not isinstance(lat, bool)
                                   and math.isfinite(lat) and 0 <= lat <= MAX_PLAN_LATENCY_S)):
