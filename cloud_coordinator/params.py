@@ -13,6 +13,10 @@ from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
 
+#: omega_3 of the paper's Table 1 (``Params.w_gap`` defaults to 0: see its docstring)
+TABLE1_W_GAP = 1e2
+
+
 class ParameterError(ValueError):
     """A parameter value is outside its meaningful range; the message names the field."""
 
@@ -58,8 +62,12 @@ class Params:
     """omega_1 [1/m^2]: weight of the lead CAV's terminal position error."""
     w_speed: float = 1e4
     """omega_2 [s^2/m^2]: weight of every vehicle's terminal speed error."""
-    w_gap: float = 1e2
-    """omega_3 [1/m^2]: weight of the squared lead-to-trailing CAV distance at t_f."""
+    w_gap: float = 0.0
+    """omega_3 [1/m^2]: weight of the squared lead-to-trailing CAV distance at t_f. Table 1:
+    1e2 (:data:`TABLE1_W_GAP`, which the paper study uses). Default 0: the term rewards a platoon
+    compressed because it is slow, and one 12-vehicle platoon at four arrival phases (3 seeds)
+    had 8 % longer CZ times and 15 % more fuel over the CZ and 200 m past the line with it than
+    without it (docs/methods.md, "The paper's terminal gap term")."""
 
     # --- Akcelik fuel model (eq. 11-12) --------------------------------------------------
     fuel_idle_mlps: float = 0.666

@@ -11,9 +11,13 @@ from cloud_coordinator import Coordinator, CoordinatorOptions, Params, SignalWin
 from cloud_coordinator.benchmark import paper_instance
 from cloud_coordinator.dynamics import PlatoonModel
 from cloud_coordinator.ocp import OcpOptions, PlatoonOCP
+from cloud_coordinator.params import TABLE1_W_GAP
 from cloud_coordinator.platoon import PlatoonSnapshot
 
-PRM = Params()
+# Table 1's omega_3: the two formulations are one NLP, and on these instances they reach the same
+# optimum with it; with the default w_gap 0 the full one stopped at a worse local optimum (J 1609,
+# a terminal speed error, against 82) on the n = 2 instance
+PRM = Params(w_gap=TABLE1_W_GAP)
 SIGNAL = SignalWindow(next_green_start_s=25.0, next_red_start_s=55.0, cycle_s=90.0)
 
 

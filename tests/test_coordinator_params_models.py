@@ -13,6 +13,7 @@ from cloud_coordinator import (
     ParameterError, Params, akcelik_fuel_rate, blov_acceleration, equilibrium_headway,
     equilibrium_speed, terminal_velocity,
 )
+from cloud_coordinator.params import TABLE1_W_GAP
 from cloud_coordinator.models import (akcelik_fuel_ml, cav_derivative, ov_backward, ov_backward_free,
                                       ov_forward, ov_forward_free)
 
@@ -23,7 +24,8 @@ def test_table1_defaults():
     p = Params()
     assert (p.v_min_mps, p.v_max_mps, p.a_max_mps2, p.a_min_mps2) == (0.0, 15.0, 3.0, -6.0)
     assert (p.h_c_m, p.p, p.sensitivity_per_s, p.vehicle_length_m) == (20.0, 0.9, 0.85, 5.0)
-    assert (p.w_position, p.w_speed, p.w_gap) == (1e5, 1e4, 1e2)
+    assert (p.w_position, p.w_speed, TABLE1_W_GAP) == (1e5, 1e4, 1e2)
+    assert p.w_gap == 0.0        # the tool's default drops omega_3 (measured; the paper study sets 1e2)
     assert (p.fuel_idle_mlps, p.fuel_beta1_ml_per_kj, p.fuel_beta2_ml_per_kj_mps2) == (0.666, 0.072, 0.0344)
     assert (p.drag_d1_kn, p.drag_d2_kn_per_mps, p.drag_d3_kn_s2_per_m2, p.mass_kg) == (0.0269, 0.0171, 0.000672, 1680.0)
 

@@ -26,7 +26,8 @@ SCRIPT = ROOT / "scripts" / "reproduce_paper.py"
 METHODS = ("none", "1+n", "1+n+1")
 #: the ablation rows and the folder their runs are in (runs/<group>/<folder>/)
 ABLATIONS = {"1+n (plant p)": ("1+n", "1+n_plant_p", {"predict_with_plant_p": True}),
-             "1+n+1 (lead timing)": ("1+n+1", "1+n+1_lead_timing", {"platoon_timing": "lead"})}
+             "1+n+1 (lead timing)": ("1+n+1", "1+n+1_lead_timing", {"platoon_timing": "lead"}),
+             "1+n+1 (w_gap 0)": ("1+n+1", "1+n+1_w_gap_0", {})}
 ROWS = METHODS + tuple(ABLATIONS)
 PLATOON = re.compile(r"^p\d+_N_\d+$")
 
@@ -137,6 +138,8 @@ def test_ablation_and_fair_runs_are_what_they_say(quick_out):
                 if row in ("1+n", "1+n+1"):
                     assert cfg["method_options"].get("predict_with_plant_p", False) is False
                     assert cfg["method_options"].get("platoon_timing", "whole") == "whole"
+                # the paper's Table 1 omega_3 in every row but the one without the term
+                assert cfg["params"]["w_gap"] == (0.0 if row == "1+n+1 (w_gap 0)" else 1e2), row
                 n_runs += 1
     assert data["fair"]["all_on"] is True and data["fair"]["field"] == "blov_uncommanded_cavs"
     assert data["fair"]["on_in_runs"] == data["fair"]["runs"] >= n_runs

@@ -277,7 +277,8 @@ def analyse(root: Path, sizes: ExperimentSizes, jobs: Sequence[Job], results: Ma
     # ---- Table 2 / Table 3: the paper's arrival case, every row ----
     labels = list(sizes.variants)
     controlled = [m for m in labels if m != "none"]
-    js["variants"] = {v.label: {"method": v.method, "method_options": dict(v.options)}
+    js["variants"] = {v.label: {"method": v.method, "method_options": dict(v.options),
+                                "params": dict(v.params)}
                       for v in sizes.variant_rows()}
     js["paper_phase_s"] = sizes.paper_phase_s
     t2: dict[str, Any] = {}

@@ -73,13 +73,14 @@ def write_markdown(root: Path, final: Path, sizes: ExperimentSizes, an: Analysis
            f"{', '.join(fair.get('values_seen') or []) or '-'}): under `none` the uncommanded CAVs drive SUMO's "
            f"Krauss model, under control BLOV, so the rows are confounded (issue 18 item 5)."))
     add("- Rows: " + "; ".join(
-        f"`{lab}` = method `{v['method']}`" + (f" with {', '.join(f'{k}={json_val(x)}' for k, x in v['method_options'].items())}"
-                                              if v["method_options"] else "")
+        f"`{lab}` = method `{v['method']}`" + (f" with {', '.join(f'{k}={json_val(x)}' for k, x in {**v['method_options'], **(v.get('params') or {})}.items())}"
+                                              if v["method_options"] or v.get("params") else "")
         for lab, v in (js.get("variants") or {}).items())
         + ". The ablations show each effect alone: `1+n (plant p)` predicts the guided vehicles with the "
           "plant's p instead of p = 1 (wrong model vs. missing trailing CAV); `1+n+1 (lead timing)` chooses the "
           "green window from the lead's arrival alone, the paper's (and the earlier) timing, against the "
-          "whole-platoon timing of `1+n+1`.")
+          "whole-platoon timing of `1+n+1`; `1+n+1 (w_gap 0)` drops eq. 9's terminal gap term (omega_3, "
+          "Table 1: 1e2; every other row has it), the tool's default outside this study.")
     add(f"- The same demand file (same seed) is run by every row, so initial platoons are identical. The whole "
         f"generated platoon is one controlled platoon "
         f"(`method_options = {{min_guided: size-2, max_guided: size-2, max_gap_m: 100, time_budget_s: "

@@ -13,7 +13,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from cloud_coordinator.params import Params
+from cloud_coordinator.params import TABLE1_W_GAP, Params
 from controller.errors import ConfigError
 from controller.runs.config import RunConfig
 from controller.runs.runner import RunSpec, run_name
@@ -46,12 +46,15 @@ class Variant:
     label: str
     method: str
     options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    params: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    """Changes to the study's parameters (Table 1) for this row."""
 
 
 #: the ablation rows (issue 18 item 4): each shows one effect on its own
 ABLATIONS: tuple[Variant, ...] = (
     Variant("1+n (plant p)", "1+n", {"predict_with_plant_p": True}),
     Variant("1+n+1 (lead timing)", "1+n+1", {"platoon_timing": "lead"}),
+    Variant("1+n+1 (w_gap 0)", "1+n+1", {}, {"w_gap": 0.0}),
 )
 #: every row of Table 2 and of the phase sweep: the paper's three methods, then the ablations
 VARIANTS: tuple[Variant, ...] = tuple(Variant(m, m) for m in METHODS) + ABLATIONS
@@ -296,7 +299,8 @@ def plan_jobs(root: Path, sizes: ExperimentSizes, command: Sequence[str] = (), b
     jobs: list[Job] = []
     runs = root / "runs"
     budget = sizes.time_budget_s
-    base_params = Params()
+    # the paper's Table 1, omega_3 included (the tool's default w_gap is 0: the "w_gap 0" row)
+    base_params = Params(w_gap=TABLE1_W_GAP)
 
     fair = fair_config_fields()
 
@@ -304,6 +308,8 @@ def plan_jobs(root: Path, sizes: ExperimentSizes, command: Sequence[str] = (), b
             cycles: int, params: Params = base_params, fcd: bool = False, variant: Variant | None = None
             ) -> None:
         variant = variant or Variant(method, method)
+        if variant.params:
+            params = dataclasses.replace(params, **variant.params)
         config = RunConfig(scenario=scenario, demand=demand, method=method, seed=seed,
                            method_options=_method_options(method, size, budget, variant.options), fcd=fcd,
                            params=params, sumo_args=("--fcd-output.acceleration", "true") if fcd else (),
