@@ -452,7 +452,7 @@ class PlatoonOCP:
         ``S`` (family -> symbol), the vehicle ahead's rear-bumper position and speed."""
         mdl, prm, opt = self.model, self.params, self.options
         m, n, nu = mdl.n_vehicles, mdl.n_guided, mdl.n_controls
-        L, dsafe, hc, inf = prm.vehicle_length_m, prm.d_safe_m, prm.h_c_m, np.inf
+        L, dsafe, inf = prm.vehicle_length_m, prm.d_safe_m, np.inf
         margin = opt.safe_gap_margin_m
         x, v = Xk[:m], Xk[m:2 * m]
         rows = []

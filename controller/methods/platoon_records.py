@@ -1,0 +1,123 @@
+"""What the platoon methods keep per platoon: the record of its plans and outcome (a row of
+``method_metrics.platoons`` in metrics.json) and the state of a platoon the method holds."""
+
+from __future__ import annotations
+
+import math
+import statistics
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from cloud_coordinator.coordinator import Plan
+
+__all__ = ["ActivePlatoon", "PlatoonRecord", "record_row"]
+
+
+@dataclass
+class PlatoonRecord:
+    """One platoon's plan and outcome (a row of ``method_metrics.platoons`` in metrics.json)."""
+
+    lead_id: str
+    trailing_id: str | None
+    guided_ids: list[str]
+    structure: str
+    approach: str
+    formed_s: float
+    lead_distance_m: float
+    """Lead's distance to the stop line when the platoon formed [m]."""
+    lead_speed_mps: float
+    t_f_s: float
+    """Planned arrival of the lead at the stop line (last plan) [s]."""
+    window_start_s: float
+    """Start of the green window of the last plan (after the platoon-ahead guard) [s]."""
+    window_end_s: float
+    v_star_mps: float
+    """Terminal speed of the last plan [m/s] (v*, or the lead's own with no guided vehicle)."""
+    plans: int = 0
+    fallbacks: int = 0
+    fallback_reasons: list[str] = field(default_factory=list)
+    solve_ms: list[float] = field(default_factory=list)
+    iterations: list[int] = field(default_factory=list)
+    max_soft_violation: float = 0.0
+    max_control_variation_mps2: float = 0.0
+    """Largest :attr:`Plan.control_variation_mps2` of the platoon's optimised plans (chattering)."""
+    lead_cross_s: float | None = None
+    """When the lead actually crossed the stop line (entered the junction) [s]."""
+    end_reason: str = ""
+    lead_overrides: int = 0
+    """Steps in which SUMO's checks overrode the lead's planned speed."""
+    trailing_overrides: int = 0
+    """Steps in which SUMO's checks overrode the trailing CAV's planned speed."""
+    plan_speed_error_mps: list[float] = field(default_factory=list)
+    """|SUMO speed - planned speed| of the controlled CAVs at every step their command was the plan's
+    speed (no failsafe changed it) and SUMO kept it (summarised at the end)."""
+    override_deficit_mps: list[float] = field(default_factory=list)
+    """Commanded speed - SUMO speed of the controlled CAVs at every step SUMO overrode their
+    command (summarised at the end: how much, not only how often)."""
+    tail_id: str = ""
+    """The platoon's last member (trailing CAV, else the last guided vehicle, else the lead)."""
+    tail_deadline_s: float = math.nan
+    """Latest crossing of the last member that the timing allowed (green end less the margin) [s]."""
+    tail_cross_s: float | None = None
+    """When the last member actually crossed the stop line [s]."""
+    members_cut: int = 0
+    """Vehicles the last plan left out because the green could not take them (green-capacity split)."""
+    lead_failsafe_steps: int = 0
+    """Commands of the lead that a failsafe changed from the plan's speed
+    (:mod:`controller.methods.failsafes`)."""
+    trailing_failsafe_steps: int = 0
+    """Commands of the trailing CAV that a failsafe changed from the plan's speed."""
+    failsafe_replans: int = 0
+    """Re-plans because a failsafe kept acting for ``failsafe_replan_s``."""
+    plan_latency_s: list[float] = field(default_factory=list)
+    """Simulated computing time of each plan: from its request to the time it was applied [s]."""
+
+    @property
+    def arrived_in_window(self) -> bool | None:
+        if self.lead_cross_s is None:
+            return None
+        return self.window_start_s - 0.5 <= self.lead_cross_s <= self.window_end_s + 1e-6
+
+    @property
+    def tail_in_green(self) -> bool | None:
+        """The last member crossed before the green it was planned for ended (None: not yet)."""
+        if self.tail_cross_s is None or not math.isfinite(self.tail_deadline_s):
+            return None
+        return self.tail_cross_s <= self.tail_deadline_s + 1e-6
+
+
+@dataclass
+class ActivePlatoon:
+    """A platoon the method holds: its record, its plan and its members."""
+
+    record: PlatoonRecord
+    plan: Plan
+    lead_id: str
+    trailing_id: str | None
+    guided_ids: tuple[str, ...]
+    approach: str
+    following: bool
+    """True while the CAVs follow ``plan``; False after a fallback (released to SUMO)."""
+    next_replan_s: float
+    next_retry_s: float = math.inf
+    formed_ids: tuple[str, ...] = ()
+    """The members of the platoon snapshot the plan was made for (lead first)."""
+    failsafe_since_s: float | None = None
+    """Since when a failsafe has changed a command of this platoon's CAVs in every step [s]."""
+    apply_at_s: float = -math.inf
+    """``plan`` is applied from this time on (the plan's request time plus its latency) [s]."""
+    previous_plan: Plan | None = None
+    """The plan the CAVs follow until ``apply_at_s`` (None: they are not commanded until then)."""
+
+
+def record_row(r: PlatoonRecord) -> dict[str, Any]:
+    """The metrics.json row of a record: per-step lists summarised, the derived flags added."""
+    row = asdict(r)
+    errs = row.pop("plan_speed_error_mps")
+    deficits = row.pop("override_deficit_mps")
+    row["override_deficit_median_mps"] = round(statistics.median(deficits), 4) if deficits else None
+    row["override_deficit_max_mps"] = round(max(deficits), 4) if deficits else None
+    row["arrived_in_window"] = r.arrived_in_window
+    row["tail_in_green"] = r.tail_in_green
+    row["plan_speed_error_max_mps"] = round(max(errs), 4) if errs else None
+    return row
