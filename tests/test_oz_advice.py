@@ -91,3 +91,19 @@ def test_a_vehicle_ahead_faster_than_v_star_is_predicted_to_keep_its_speed():
     v_star = create_method("1+n+1", Params()).coordinator.v_star
     assert speeds[True] == pytest.approx(14.0, abs=0.05)
     assert speeds[False] == pytest.approx(v_star, abs=0.3) and v_star < 13.0
+
+
+def test_a_queued_vehicle_ahead_is_predicted_to_leave_at_the_measured_acceleration():
+    from types import SimpleNamespace
+    queued = SimpleNamespace(id="q", dist_to_stop_m=5.0, speed_mps=0.0, min_gap_m=2.5, length_m=5.0)
+    snap = SimpleNamespace(time_s=0.0)
+    x = {}
+    for accel in (1.0, 2.5):
+        method = create_method("1+n+1", Params(), {"ahead_accel_mps2": accel})
+        x[accel] = float(method._predict_vehicle(snap, queued, None, None).at(4.0)[0])
+    # x = -5 + a t^2 / 2 (both still below v* at 4 s)
+    assert x[2.5] == pytest.approx(-5.0 + 0.5 * 2.5 * 16.0, abs=0.6)
+    assert x[1.0] == pytest.approx(-5.0 + 0.5 * 1.0 * 16.0, abs=0.6)
+    assert create_method("1+n+1", Params()).opts["ahead_accel_mps2"] == 2.5
+    with pytest.raises(ConfigError, match="ahead_accel_mps2"):
+        create_method("1+n+1", Params(), {"ahead_accel_mps2": 0.0})

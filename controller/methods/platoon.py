@@ -212,6 +212,7 @@ class PlatoonMethod(Method):
         t, x, v = free_vehicle_prediction(snap.time_s, -float(vehicle.dist_to_stop_m),
                                            float(vehicle.speed_mps), green, target,
                                            self.coordinator.options.max_horizon_s,
+                                           accel=float(self.opts["ahead_accel_mps2"]),
                                            leader=leader, spacing_m=max(spacing, 1.0))
         return AheadTrajectory(vehicle.id, t, x, v, vehicle.length_m)
 
