@@ -162,6 +162,21 @@ def krauss_required_gap(follower_speed_mps: Any, leader_speed_mps: Any, params: 
     return params.d_safe_m + params.cav_time_gap_s * vf + (vf * vf - vl * vl) / (2.0 * b)
 
 
+def trailing_gap_upper_m(required_gap_m: Any, params: Params, band_m: float | None,
+                         smoothing_m: float = 0.5) -> Any:
+    """Upper bound [m] of a trailing CAV's distance to the vehicle ahead of it (front to front, as
+    eq. 16's ``h_c``): ``h_c``, raised to ``L + required_gap_m + band_m`` where SUMO's safe gap
+    (``required_gap_m``, bumper to bumper, :func:`krauss_required_gap` plus any margin) needs more,
+    through a smooth max ``smoothing_m`` wide; ``band_m`` None gives ``h_c`` alone (the paper's).
+    With Table 1 a CAV following at tau = 1 s needs more than h_c = 20 m above 11.5 m/s, where
+    eq. 16 alone and the safe gap admit no common gap. numpy or CasADi arguments."""
+    hc = params.h_c_m
+    if band_m is None:
+        return hc + 0.0 * required_gap_m
+    floor = params.vehicle_length_m + required_gap_m + band_m
+    return 0.5 * (hc + floor + ((hc - floor) ** 2 + smoothing_m * smoothing_m) ** 0.5)
+
+
 def krauss_safe_speed(gap_m: Any, leader_speed_mps: Any, params: Params) -> Any:
     """Highest follower speed [m/s] that :func:`krauss_required_gap` allows at bumper-to-bumper gap
     ``gap_m`` behind a leader at ``leader_speed_mps``: ``-b tau + sqrt(b^2 tau^2 + v_l^2 + 2 b (gap -

@@ -16,7 +16,7 @@ import numpy as np
 
 from .dynamics import PlatoonModel
 from .feedback import clip, follow_accel, trailing_reference_headway
-from .models import krauss_required_gap
+from .models import krauss_required_gap, trailing_gap_upper_m
 from .params import Params
 
 INACTIVE_AHEAD_M = 1.0e4
@@ -101,7 +101,7 @@ class OcpOptions:
     (e.g. for SUMO's discrete-time braking distances); >= 0."""
     trailing_gap_band_m: float | None = 1.0
     """Room [m] the trailing CAV's upper gap bound (eq. 16's h_c) keeps above the Krauss safe gap
-    where that exceeds h_c (:meth:`PlatoonOCP._trailing_gap_upper`); None = h_c alone, the paper's
+    where that exceeds h_c (:func:`cloud_coordinator.models.trailing_gap_upper_m`); None = h_c alone, the paper's
     form, which conflicts with the safe gap above 11.5 m/s with Table 1."""
     rho_quadratic: float = 1e3
     """Weight of an added ``sum(slack^2)`` for every soft family (objective units per unit^2 per
@@ -431,22 +431,6 @@ class PlatoonOCP:
         fn = ca.Function("ocp_node_rows", [X, Sv, rear, speed], [ca.vertcat(*rows.g)])
         return fn, np.array(rows.lbg), np.array(rows.ubg)
 
-    def _trailing_gap_upper(self, required_gap_m, sqrt):
-        """Upper bound [m] of the trailing CAV's distance to the vehicle ahead of it (front to
-        front, as ``h_c``): eq. 16's ``h_c``, raised where SUMO's Krauss safe gap (``required_gap_m``,
-        bumper to bumper, margin included) plus ``trailing_gap_band_m`` needs more (a smooth max,
-        0.5 m wide). With Table 1, a CAV following at tau = 1 s needs more than h_c = 20 m above
-        11.5 m/s: eq. 16 and the safe gap then admit no common gap, and the solver met both soft
-        rows with a chattering plan (+-3 m/s^2 every interval). ``trailing_gap_band_m`` None: h_c
-        alone (the paper's form)."""
-        hc = self.params.h_c_m
-        band = self.options.trailing_gap_band_m
-        if band is None:
-            return hc + 0.0 * required_gap_m
-        floor = self.params.vehicle_length_m + required_gap_m + band
-        width = TRAILING_GAP_SMOOTHING_M
-        return 0.5 * (hc + floor + sqrt((hc - floor) ** 2 + width * width))
-
     def node_rows(self, Xk, S: dict, ahead_rear_k, ahead_speed_k) -> list[tuple]:
         """Soft path-constraint rows ``(expr, lower, upper)`` at one node: state ``Xk``, slacks
         ``S`` (family -> symbol), the vehicle ahead's rear-bumper position and speed."""
@@ -470,7 +454,8 @@ class PlatoonOCP:
             gt = x[m - 2] - x[m - 1]
             req = krauss_required_gap(v[m - 1], v[m - 2], prm) + margin
             rows.append((gt + S["trailing_gap_min"], dsafe + L, inf))
-            rows.append((gt - self._trailing_gap_upper(req, ca.sqrt) - S["trailing_gap_max"], -inf, 0.0))
+            upper = trailing_gap_upper_m(req, prm, opt.trailing_gap_band_m, TRAILING_GAP_SMOOTHING_M)
+            rows.append((gt - upper - S["trailing_gap_max"], -inf, 0.0))
             rows.append((gt - L - req + S["trailing_safe_gap"], 0.0, inf))
         ga = ahead_rear_k - x[0]
         req = krauss_required_gap(v[0], ahead_speed_k, prm) + margin
@@ -690,7 +675,8 @@ class PlatoonOCP:
             gt = (xs[:, m - 2] - xs[:, m - 1])[:, None]
             out["trailing_gap_min"] = np.maximum(prm.d_safe_m + L - gt, 0.0)
             req = krauss_required_gap(vs[:, m - 1], vs[:, m - 2], prm) + self.options.safe_gap_margin_m
-            out["trailing_gap_max"] = np.maximum(gt - self._trailing_gap_upper(req, np.sqrt)[:, None], 0.0)
+            upper = trailing_gap_upper_m(req, prm, self.options.trailing_gap_band_m, TRAILING_GAP_SMOOTHING_M)
+            out["trailing_gap_max"] = np.maximum(gt - upper[:, None], 0.0)
             out["trailing_safe_gap"] = np.maximum(req + L - gt[:, 0], 0.0)[:, None]
         rear, speed = self.ahead_values(ahead)
         ga = rear[1:] - xs[:, 0]

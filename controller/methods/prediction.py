@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from cloud_coordinator import AheadTrajectory
+from cloud_coordinator.approach import earliest_arrival_s
 from cloud_coordinator.coordinator import Plan
 from cloud_coordinator.models import krauss_required_gap
 from cloud_coordinator.params import Params
@@ -126,13 +127,7 @@ def green_to_use(windows: list[tuple[float, float]], now_s: float, dist_m: float
     """Start of the green a vehicle no plan covers will cross in [s]: the first window that is
     still green (or less than ``yellow_pass_s`` into its yellow) when it arrives, accelerating at
     ``accel_mps2`` towards ``v_target_mps``."""
-    v0 = min(max(speed_mps, 0.0), v_target_mps)
-    d_acc = (v_target_mps ** 2 - v0 ** 2) / (2.0 * accel_mps2)
-    if dist_m <= d_acc:
-        travel = (-v0 + math.sqrt(v0 * v0 + 2.0 * accel_mps2 * max(dist_m, 0.0))) / accel_mps2
-    else:
-        travel = (v_target_mps - v0) / accel_mps2 + (dist_m - d_acc) / v_target_mps
-    arrival = now_s + travel
+    arrival = now_s + earliest_arrival_s(dist_m, speed_mps, v_target_mps, accel_mps2)
     for g, r in windows:
         if r + yellow_pass_s > arrival:
             return max(g, now_s)
