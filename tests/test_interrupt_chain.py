@@ -63,3 +63,48 @@ def test_a_wrapped_interrupt_in_planning_is_raised_not_a_fallback(monkeypatch, w
     # an ordinary error still falls back, as before
     monkeypatch.setattr(target, where, lambda *a, **k: (_ for _ in ()).throw(ValueError("bad")))
     assert coord.plan(snap, window, 0.0).fallback
+
+
+SWALLOWING_METHOD = '''
+import os, signal
+from controller.methods.base import Method
+
+class Swallower(Method):
+    """Sends itself SIGINT at 20 s and swallows the KeyboardInterrupt, as a C extension might."""
+    name = "swallower"
+    sent = False
+
+    def on_step(self, snap, actuator):
+        if snap.time_s >= 20.0 and not self.sent:
+            self.sent = True
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                for _ in range(1000):      # the handler runs at one of these bytecodes
+                    pass
+            except BaseException:
+                pass
+'''
+
+
+def test_a_run_stops_even_when_the_signal_exception_is_swallowed(tmp_path, monkeypatch):
+    """Real SUMO (libsumo, in this process): the runner's loop checks the pending signal every
+    step, so a KeyboardInterrupt caught by code in the loop still ends the run, unpublished."""
+    from pathlib import Path
+    from controller.runs.config import RunConfig
+    from controller.runs.runner import RunSpec, execute_run
+
+    (tmp_path / "swallow_methods.py").write_text(SWALLOWING_METHOD)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    root = Path(__file__).resolve().parent.parent / "sumo_scenarios" / "intersection"
+    cfg = RunConfig(scenario=str(root / "intersection.sumocfg"), demand=str(root / "flows.rou.xml"),
+                    method="swallow_methods:Swallower", end_s=200.0, seed=1)
+    out = tmp_path / "out"
+    with pytest.raises(RunInterrupted) as got:
+        execute_run(RunSpec(config=cfg, out_dir=str(out), overwrite=False, quiet=True))
+    assert got.value.signum == 2
+    assert not out.exists() or sorted(p.name for p in out.iterdir()) == []
+    # the next run in the same process is not taken for interrupted
+    cfg2 = RunConfig(scenario=str(root / "intersection.sumocfg"), demand=str(root / "flows.rou.xml"),
+                     method="none", end_s=30.0, seed=1)
+    res = execute_run(RunSpec(config=cfg2, out_dir=str(out), overwrite=False, quiet=True))
+    assert res.ok, res.error

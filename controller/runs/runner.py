@@ -182,6 +182,11 @@ def _simulate(config: RunConfig, prep: PreparedScenario, cmd: list[str], work_di
         eps = 1e-6
         while sim.simulation.getTime() < end - eps and sim.simulation.getMinExpectedNumber() > 0:
             sim.simulationStep()
+            if _PENDING_INTERRUPT:
+                # the signal's exception was lost on its way (e.g. caught inside a C extension):
+                # the run stops all the same
+                raise RunInterrupted(f"signal {signal.Signals(_PENDING_INTERRUPT[0]).name}",
+                                     _PENDING_INTERRUPT[0])
         method_metrics = listener.finish()
         summary = listener.summary()
         sim_time = float(sim.simulation.getTime())
@@ -323,6 +328,12 @@ def _finalize(work_dir: Path, final: Path, overwrite: bool) -> None:
     swap_into_place(work_dir, final)
 
 
+#: the signal :func:`_interrupts_once` has turned into RunInterrupted in this process, while its
+#: run lasts; the simulation loop checks it every step, so that an exception lost on its way
+#: (caught or wrapped inside a C extension) still stops the run
+_PENDING_INTERRUPT: list[int] = []
+
+
 @contextlib.contextmanager
 def _interrupts_once() -> Iterator[None]:
     """SIGINT or SIGTERM raises :class:`RunInterrupted` once; later ones are ignored, so that the
@@ -333,7 +344,8 @@ def _interrupts_once() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    raised: list[int] = []
+    raised = _PENDING_INTERRUPT
+    raised.clear()
 
     def interrupted(signum, frame):
         if raised:
@@ -350,6 +362,7 @@ def _interrupts_once() -> Iterator[None]:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        raised.clear()
 
 
 def execute_run(spec: RunSpec) -> RunResult:
