@@ -137,20 +137,59 @@ def _events_at(log: Path, lanes: set[str], internal_prefix: str) -> dict[str, in
     return counts
 
 
+def _batch(cfg: Path, demand: Path, method: str, out: Path, *extra: str) -> Path:
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "run_batch.py"), "--scenario", str(cfg),
+                           "--demand", str(demand), "--tls", TLS, "--mpr", "0.5", "--method", method,
+                           "--out", str(out), "--no-progress", *extra],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, f"{method}: {proc.stdout[-1500:]} {proc.stderr[-1500:]}"
+    return out / f"{demand.name.split('.')[0]}__{method}__seed1"
+
+
 @pytest.fixture(scope="module")
 def runs(grid, tmp_path_factory):
-    """One run per method, through the command line a user types (no config file)."""
+    """One run per method, through the command line a user types (no config file); 1+n+1 with fcd."""
     cfg, _net, demand = grid
     out = tmp_path_factory.mktemp("genruns")
-    folders = {}
-    for method in METHODS:
-        proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "run_batch.py"), "--scenario", str(cfg),
-                               "--demand", str(demand), "--tls", TLS, "--mpr", "0.5", "--method", method,
-                               "--out", str(out), "--no-progress"],
-                              capture_output=True, text=True, timeout=900)
-        assert proc.returncode == 0, f"{method}: {proc.stdout[-1500:]} {proc.stderr[-1500:]}"
-        folders[method] = out / f"trips__{method}__seed1"
-    return folders
+    return {method: _batch(cfg, demand, method, out, *(("--fcd",) if method == "1+n+1" else ()))
+            for method in METHODS}
+
+
+def _stopped_at_approach_start(run: Path, within_m: float = 15.0) -> int:
+    """Vehicle-steps (fcd) standing within ``within_m`` of the start of a controlled approach: the
+    column of the approach reaching back to its upstream junction."""
+    import xml.etree.ElementTree as ET
+    zones = json.loads((run / "zones.json").read_text())["zones"]
+    starts = {z["cz_lanes"][0] for z in zones if z["controlled"]}
+    count = 0
+    for _ev, el in ET.iterparse(run / "fcd.xml"):
+        if el.tag == "vehicle" and el.get("lane") in starts and float(el.get("speed")) < 0.1 \
+                and float(el.get("pos")) < within_m:
+            count += 1
+        elif el.tag == "timestep":
+            el.clear()
+    return count
+
+
+@pytest.mark.slow
+def test_the_storage_guard_keeps_slow_columns_off_the_upstream_junction(runs, grid, tmp_path):
+    """Without the guard, slow leads on the 98 m approaches make the column behind them stand at the
+    approach's start (the upstream junction's exit); with it (the default) plans that would are
+    refused or ended, and less of that happens."""
+    cfg, _net, demand = grid
+    config = tmp_path / "noguard.json"
+    config.write_text(json.dumps({"method_options": {"storage_guard": False}}))
+    unguarded = _batch(cfg, demand, "1+n+1", tmp_path / "out", "--fcd", "--config", str(config))
+    guarded = runs["1+n+1"]
+    mm = json.loads((guarded / "metrics.json").read_text())["method_metrics"]
+    mm_off = json.loads((unguarded / "metrics.json").read_text())["method_metrics"]
+    assert mm["storage_guard"] is True and mm_off["storage_guard"] is False
+    assert len(mm["storage_guarded_approaches"]) == 6       # the controlled, truncated lanes
+    assert mm["storage_refusals"] + mm["storage_ended"] > 0
+    assert mm_off["storage_refusals"] == mm_off["storage_ended"] == 0
+    stopped_off, stopped_on = _stopped_at_approach_start(unguarded), _stopped_at_approach_start(guarded)
+    assert stopped_off > 0, "the scenario no longer shows the spillback this test is about"
+    assert stopped_on < stopped_off, (stopped_on, stopped_off)
 
 
 @pytest.mark.slow

@@ -36,6 +36,7 @@ from controller.methods.base import Method, register_method
 from controller.methods.failsafes import FAILSAFES, apply_failsafes
 from controller.methods.platoon_options import PLATOON_DEFAULTS, check_platoon_options
 from controller.methods.platoon_records import ActivePlatoon as _Active, PlatoonRecord, record_row
+from controller.methods.storage_guard import StorageGuard
 from controller.methods.prediction import (arrival_time, clear_time, free_vehicle_prediction, green_to_use,
                                           plan_arrays, plan_state_at)
 from controller.snapshot import CAV, CZ, MZ
@@ -160,6 +161,12 @@ class PlatoonMethod(Method):
                                         float(opts["failsafe_margin_m"]), bool(opts["failsafes"]))
                         if opts["oz_advice"] else None)
         """OZ approach advice (option ``oz_advice``), None when off."""
+        self.storage: StorageGuard | None = None
+        """Storage guard of truncated approaches (option ``storage_guard``; made at the start)."""
+        self._storage_retry_s: dict[str, float] = {}
+        """CAVs whose first plan the storage guard refused, with when to try again [s]."""
+        self._storage_checked_s: dict[str, float] = {}
+        """Lead id -> when the storage guard last checked its running plan [s]."""
 
     # --- helpers ------------------------------------------------------------------------------
     def _plan_vehicle(self, v: "SnapshotVehicle") -> PlanVehicle:
@@ -381,6 +388,10 @@ class PlatoonMethod(Method):
             return False
         if self.problem_recorder is not None:
             self.problem_recorder.record(psnap, window, snap.time_s, warm, ahead, plan, terminal)
+        if self.storage is not None and not plan.fallback:
+            fit = self.storage.check(snap, lead, plan)
+            if fit is not None and not fit.fits:
+                return self._storage_refuse(snap, lead, previous, fit)
         self.counts["plans"] += 1
         d = plan.diagnostics
         ids = psnap.vehicle_ids
@@ -442,6 +453,51 @@ class PlatoonMethod(Method):
             self.member_of[vid] = lead.id
         self._colour(act, snap)
         return True
+
+    def _storage_refuse(self, snap: "Snapshot", lead: "SnapshotVehicle", previous: _Active | None,
+                        fit) -> bool:
+        """A plan that would fill the lead's approach is not applied: its CAVs stay with SUMO and
+        the lead tries again after ``retry_period_s`` (docs/methods.md, "Storage guard")."""
+        assert self.storage is not None
+        self.storage.refused += 1
+        retry = snap.time_s + float(self.opts["retry_period_s"])
+        log.info("t=%.1f platoon %s: plan refused by the storage guard (needs %.1f m of %.1f m at +%.1f s)",
+                 snap.time_s, lead.id, fit.max_needed_m, fit.available_m, fit.at_s)
+        if previous is None:
+            self._storage_retry_s[lead.id] = retry
+            return False
+        self._stop_following(previous, "storage", retry)
+        return True
+
+    def _stop_following(self, act: _Active, reason: str, retry_s: float) -> None:
+        """Hand a platoon's CAVs back to SUMO, counted as a fallback for ``reason``; the lead
+        may plan again from ``retry_s``."""
+        self.counts["fallbacks"] += 1
+        self.fallback_reasons[reason] = self.fallback_reasons.get(reason, 0) + 1
+        act.record.fallbacks += 1
+        act.record.fallback_reasons.append(reason)
+        if act.following:
+            self._to_release.update(v for v in (act.lead_id, act.trailing_id, *act.guided_ids) if v)
+        act.following = False
+        act.next_retry_s = retry_s
+
+    def _storage_still_fits(self, snap: "Snapshot", lead: "SnapshotVehicle", act: _Active) -> bool:
+        """Once a second: does the running plan still leave room behind the lead (arrivals may
+        exceed the measured rate)? A plan that does not is ended."""
+        if self.storage is None or not act.following:
+            return True
+        t = snap.time_s
+        if t < self._storage_checked_s.get(act.lead_id, -math.inf) + 1.0 - 1e-9:
+            return True
+        self._storage_checked_s[act.lead_id] = t
+        fit = self.storage.check(snap, lead, act.plan, from_s=t)
+        if fit is None or fit.fits:
+            return True
+        self.storage.ended += 1
+        log.info("t=%.1f platoon %s: plan ended by the storage guard (needs %.1f m of %.1f m at +%.1f s)",
+                 t, act.lead_id, fit.max_needed_m, fit.available_m, fit.at_s)
+        self._stop_following(act, "storage", t + float(self.opts["retry_period_s"]))
+        return False
 
     def _replan_trigger(self, snap: "Snapshot", lead: "SnapshotVehicle", act: _Active) -> str | None:
         """Why the event-triggered check must re-plan ("members", "position", "speed"), or None
@@ -507,8 +563,12 @@ class PlatoonMethod(Method):
         for vid in snap.arrived:
             self._cut_from.pop(vid, None)
             self._lead_again_until.pop(vid, None)
+            self._storage_retry_s.pop(vid, None)
+            self._storage_checked_s.pop(vid, None)
         self._track(snap, actuator)
         self._track_tails(snap)
+        if self.storage is not None:
+            self.storage.observe(snap)
         # 1. platoons whose lead left the CZ, or lost members
         for act in list(self.active.values()):
             lead = vehicles.get(act.lead_id)
@@ -539,6 +599,8 @@ class PlatoonMethod(Method):
                     self.counts["replans"] += 1
                     if not self._plan(snap, lead, act):
                         act.next_retry_s = t + float(self.opts["retry_period_s"])
+                continue
+            if not self._storage_still_fits(snap, lead, act):
                 continue
             after = self.opts["failsafe_replan_s"]
             if (after is not None and act.failsafe_since_s is not None and far_enough
@@ -578,10 +640,12 @@ class PlatoonMethod(Method):
         for v in vehicles.values():
             if (v.kind == CAV and v.zone == CZ and v.id not in self.member_of and v.id not in self.led
                     and v.approach not in started
-                    and v.dist_to_stop_m > float(self.opts["min_plan_distance_m"])):
+                    and v.dist_to_stop_m > float(self.opts["min_plan_distance_m"])
+                    and self._storage_retry_s.get(v.id, -math.inf) <= t):
                 if self._plan(snap, v, None):
                     started.add(v.approach)
-                else:
+                    self._storage_retry_s.pop(v.id, None)
+                elif v.id not in self._storage_retry_s or self._storage_retry_s[v.id] <= t:
                     self.led.add(v.id)     # no platoon possible (no signal ahead): leave it to SUMO
         # 4. commands for the step that follows
         for vid in self._to_release:
@@ -673,6 +737,11 @@ class PlatoonMethod(Method):
 
     def on_start(self, context) -> None:
         super().on_start(context)
+        if self.opts["storage_guard"]:
+            # a column slower than half of v* passes fewer vehicles a second (v / (L + d_safe + tau v),
+            # 0.44 veh/s with Table 1) than a green feeds it at saturation: it fills the approach
+            guard = StorageGuard(context.layout, self.params, 0.5 * self.coordinator.v_star)
+            self.storage = guard if guard.active else None
         if self.problem_recorder is not None and context.output_dir is None:
             raise ConfigError(f"method {self.name!r}: option 'record_problems' needs an output folder "
                               "(ControllerListener(output_dir=...); runs of the runner have one)")
@@ -719,6 +788,9 @@ class PlatoonMethod(Method):
                                if self.planned_commands else 0.0),
             "override_steps": len(deficits),
             "override_deficit_median_mps": round(statistics.median(deficits), 4) if deficits else None,
+            "storage_guard": bool(self.opts["storage_guard"]),
+            **({"storage_guarded_approaches": [], "storage_refusals": 0, "storage_ended": 0}
+               if self.storage is None else self.storage.metrics()),
             "oz_advice": self.advisor is not None,
             **({} if self.advisor is None else self.advisor.metrics()),
             "platoons": rows,

@@ -64,6 +64,7 @@ PLATOON_DEFAULTS: dict[str, Any] = {
     "plan_latency_scale": 1.0,
     "oz_advice": False,
     "oz_advice_min_speed_mps": 5.0,
+    "storage_guard": True,
 }
 
 
@@ -103,6 +104,7 @@ _OPTION_CHECKS: dict[str, tuple[str, float, bool]] = {
     "plan_latency_scale": ("positive", 0, False),
     "oz_advice": ("bool", 0, False),
     "oz_advice_min_speed_mps": ("positive", 0, False),
+    "storage_guard": ("bool", 0, False),
 }
 
 
