@@ -243,6 +243,11 @@ def test_cli_missing_config_and_unwritable_out(tmp_path, capsys, good):
                    "--no-progress"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "not writable" in err and "--out" in err and "\n" not in err
+    rc = cli.main(["--scenario", "intersection", "--demand", str(good), "--out", str(tmp_path / "a:b"),
+                   "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "':'" in err and "--out" in err and "\n" not in err, err
+    assert not (tmp_path / "a:b").exists()
     rc = cli.main(["--scenario", str(tmp_path / "gone.sumocfg"), "--demand", str(good), "--out",
                    str(tmp_path / "o"), "--no-progress"])
     err = capsys.readouterr().err.strip()

@@ -53,7 +53,7 @@ from pathlib import Path
 from cloud_coordinator.params import Params
 from controller.errors import ConfigError, ControllerError, OutputError
 from controller.methods import get_method
-from controller.runs.batch import local_executor, run_batch, stop_workers
+from controller.runs.batch import check_sumo_output_path, local_executor, run_batch, stop_workers
 from controller.runs.config import RunConfig
 from controller.runs.runner import RunResult, RunSpec, run_name
 from controller.runs.staging import partial_sibling, swap_into_place
@@ -180,6 +180,7 @@ def _prepare_out(out: Path, overwrite: bool) -> bool:
     sweep's outputs (replaced at the end, with ``overwrite``)."""
     if not out.name:
         raise OutputError(f"{out}: not a usable output folder (field '--out')")
+    check_sumo_output_path(out)
     if out.is_symlink() or (out.exists() and not out.is_dir()):
         raise OutputError(f"{out}: the output path exists and is not a folder (field '--out')")
     if not out.is_dir() or not any(out.iterdir()):

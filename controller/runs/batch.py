@@ -28,7 +28,7 @@ from controller.errors import ConfigError, OutputError, RunInterrupted
 from controller.runs.runner import RunResult, RunSpec, execute_run, run_name
 from controller.runs.staging import PARTIAL_NAME, this_host
 
-__all__ = ["build_specs", "check_output_dir", "local_executor", "run_batch", "format_summary",
+__all__ = ["build_specs", "check_output_dir", "check_sumo_output_path", "local_executor", "run_batch", "format_summary",
            "BatchInterrupted", "stop_workers"]
 
 #: after a Ctrl-C, how long [s] the local workers may take to stop by themselves before SIGTERM
@@ -64,9 +64,18 @@ def build_specs(base: RunConfig, demands: Sequence[str], out_dir: str, *, overwr
     return specs
 
 
+def check_sumo_output_path(out: Path, field: str = "--out") -> None:
+    """SUMO opens an output file named ``name:port`` as a socket, so any ':' in the absolute path of
+    an output folder makes every run fail at SUMO's start: refuse it first, naming the field."""
+    if ":" in str(Path(out).expanduser().resolve()):
+        raise OutputError(f"{out}: SUMO cannot write into a folder whose path holds ':' (it reads "
+                          f"'name:port' as a socket) (field '{field}')")
+
+
 def check_output_dir(out_dir: str | Path, names: Iterable[str], overwrite: bool) -> None:
     """The output folder must be writable and, without ``overwrite``, hold none of these runs."""
     out = Path(out_dir).expanduser()
+    check_sumo_output_path(out)
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: the output path exists and is not a folder (field '--out')")
     try:

@@ -17,7 +17,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from controller.errors import ConfigError, OutputError
-from controller.runs.batch import format_summary, run_batch
+from controller.runs.batch import check_sumo_output_path, format_summary, run_batch
 from controller.runs.runner import RunResult, run_name
 from controller.runs.staging import partial_sibling, swap_into_place
 
@@ -64,6 +64,7 @@ def reproduce(out: str | Path, sizes: ExperimentSizes, *, jobs: int = 2, overwri
     if jobs < 1:
         raise ConfigError(f"--jobs: must be >= 1, got {jobs}")
     final = Path(out).expanduser().resolve()
+    check_sumo_output_path(final)
     if final.exists() and not final.is_dir():
         raise OutputError(f"{final}: the output path exists and is not a folder (field '--out')")
     if _holds_results(final) and not overwrite:
