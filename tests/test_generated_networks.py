@@ -148,11 +148,10 @@ def _batch(cfg: Path, demand: Path, method: str, out: Path, *extra: str) -> Path
 
 @pytest.fixture(scope="module")
 def runs(grid, tmp_path_factory):
-    """One run per method, through the command line a user types (no config file); 1+n+1 with fcd."""
+    """One run per method, through the command line a user types (no config file)."""
     cfg, _net, demand = grid
     out = tmp_path_factory.mktemp("genruns")
-    return {method: _batch(cfg, demand, method, out, *(("--fcd",) if method == "1+n+1" else ()))
-            for method in METHODS}
+    return {method: _batch(cfg, demand, method, out) for method in METHODS}
 
 
 def _stopped_at_approach_start(run: Path, within_m: float = 15.0) -> int:
@@ -172,15 +171,21 @@ def _stopped_at_approach_start(run: Path, within_m: float = 15.0) -> int:
 
 
 @pytest.mark.slow
-def test_the_storage_guard_keeps_slow_columns_off_the_upstream_junction(runs, grid, tmp_path):
+def test_the_storage_guard_keeps_slow_columns_off_the_upstream_junction(grid, tmp_path):
     """Without the guard, slow leads on the 98 m approaches make the column behind them stand at the
     approach's start (the upstream junction's exit); with it (the default) plans that would are
-    refused or ended, and less of that happens."""
-    cfg, _net, demand = grid
-    config = tmp_path / "noguard.json"
-    config.write_text(json.dumps({"method_options": {"storage_guard": False}}))
-    unguarded = _batch(cfg, demand, "1+n+1", tmp_path / "out", "--fcd", "--config", str(config))
-    guarded = runs["1+n+1"]
+    refused or ended, and less of that happens (measured: 492 against 14 vehicle-steps)."""
+    cfg, net, _demand = grid
+    # denser demand than the other runs (a trip a second): the approaches fill within a cycle
+    demand = tmp_path / "dense.rou.xml"
+    _run([sys.executable, RANDOM_TRIPS, "-n", str(net), "-o", str(demand), "--period", "1.0", "--seed", "1",
+          "--end", str(END_S), "--fringe-factor", "10", "--validate"], tmp_path)
+    folders = {}
+    for guard in (True, False):
+        config = tmp_path / f"guard_{guard}.json"
+        config.write_text(json.dumps({"method_options": {"storage_guard": guard}}))
+        folders[guard] = _batch(cfg, demand, "1+n+1", tmp_path / f"out_{guard}", "--fcd", "--config", str(config))
+    guarded, unguarded = folders[True], folders[False]
     mm = json.loads((guarded / "metrics.json").read_text())["method_metrics"]
     mm_off = json.loads((unguarded / "metrics.json").read_text())["method_metrics"]
     assert mm["storage_guard"] is True and mm_off["storage_guard"] is False
@@ -217,4 +222,8 @@ def test_every_method_completes_without_added_safety_events(runs):
         assert all(p["approach"].split(".")[0] in ("A1B1", "C1B1") for p in mm["platoons"])
         assert all(p["lead_distance_m"] < 110 for p in mm["platoons"])
         assert mm["leads_arrived_in_window"] >= 1
+        # no OZ on these approaches: a platoon is formed once its lead is the guidance range into the
+        # CZ (followers in range are then seen), and a lone CAV stays with SUMO
+        assert mm["lone_cav_plans"] == "with_oz" and mm["lone_cavs_unplanned"] > 0
+        assert all(p["lead_distance_m"] <= 98.0 - 30.0 + 1e-6 for p in mm["platoons"]), mm["platoons"]
         assert metrics[method]["control"]["commands"].get(method, 0) > 0

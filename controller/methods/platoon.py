@@ -163,8 +163,13 @@ class PlatoonMethod(Method):
         """OZ approach advice (option ``oz_advice``), None when off."""
         self.storage: StorageGuard | None = None
         """Storage guard of truncated approaches (option ``storage_guard``; made at the start)."""
-        self._storage_retry_s: dict[str, float] = {}
-        """CAVs whose first plan the storage guard refused, with when to try again [s]."""
+        self._retry_first_plan_s: dict[str, float] = {}
+        """CAVs whose first plan waits (storage guard, an approach without an OZ), with when to try
+        again [s]."""
+        self._zone_spec: dict[str, Any] = {}
+        """Approach lane -> its ZoneSpec (made at the start)."""
+        self.lone_unplanned: set[str] = set()
+        """Lone CAVs left to SUMO by ``lone_cav_plans`` (at least once)."""
         self._storage_checked_s: dict[str, float] = {}
         """Lead id -> when the storage guard last checked its running plan [s]."""
 
@@ -357,6 +362,11 @@ class PlatoonMethod(Method):
                 for vid in psnap.vehicle_ids[carried:]:
                     self._cut_from[vid] = tail_deadline
                 psnap = self._cut(psnap, carried)
+            if previous is None:
+                wait = self._first_plan_wait_s(lead, psnap)
+                if wait is not None:
+                    self._retry_first_plan_s[lead.id] = snap.time_s + wait
+                    return False
             warm = previous.plan.warm_start if previous is not None and previous.following else None
             t_plan = snap.time_s + self._latency_estimate_s
             plan_psnap = (psnap if self._latency_estimate_s <= 0.0
@@ -454,6 +464,30 @@ class PlatoonMethod(Method):
         self._colour(act, snap)
         return True
 
+    def _first_plan_wait_s(self, lead: "SnapshotVehicle", psnap: PlatoonSnapshot) -> float | None:
+        """How long a lead's first plan waits [s], or None to plan now (docs/methods.md, "Approaches
+        without an OZ").
+
+        On an approach without an OZ the vehicles behind a CAV that has just entered the CZ are not
+        observed yet: the platoon is formed once the lead is the guidance range ``max_gap_m`` into the
+        CZ (or close to ``min_plan_distance_m``). A platoon of the lead alone (no guided vehicle, no
+        trailing CAV) is planned only where ``lone_cav_plans`` allows it: "with_oz" (default)
+        where an OZ observes its approach, "always", "never"; else the CAV stays with SUMO and
+        tries again a second later (followers may have come into range).
+        """
+        mode = self.opts["lone_cav_plans"]
+        spec = self._zone_spec.get(lead.approach)
+        blind = spec is not None and spec.oz_detector is None and spec.cz_length_m is not None
+        dist = float(lead.dist_to_stop_m)
+        if blind and float(spec.cz_length_m) - dist < self.max_gap_m \
+                and dist > float(self.opts["min_plan_distance_m"]) + 1.0:
+            return 0.5
+        lone = not psnap.guided and psnap.trailing is None
+        if lone and (mode == "never" or (mode == "with_oz" and blind)):
+            self.lone_unplanned.add(lead.id)
+            return 1.0
+        return None
+
     def _storage_refuse(self, snap: "Snapshot", lead: "SnapshotVehicle", previous: _Active | None,
                         fit) -> bool:
         """A plan that would fill the lead's approach is not applied: its CAVs stay with SUMO and
@@ -464,7 +498,7 @@ class PlatoonMethod(Method):
         log.info("t=%.1f platoon %s: plan refused by the storage guard (needs %.1f m of %.1f m at +%.1f s)",
                  snap.time_s, lead.id, fit.max_needed_m, fit.available_m, fit.at_s)
         if previous is None:
-            self._storage_retry_s[lead.id] = retry
+            self._retry_first_plan_s[lead.id] = retry
             return False
         self._stop_following(previous, "storage", retry)
         return True
@@ -563,7 +597,7 @@ class PlatoonMethod(Method):
         for vid in snap.arrived:
             self._cut_from.pop(vid, None)
             self._lead_again_until.pop(vid, None)
-            self._storage_retry_s.pop(vid, None)
+            self._retry_first_plan_s.pop(vid, None)
             self._storage_checked_s.pop(vid, None)
         self._track(snap, actuator)
         self._track_tails(snap)
@@ -641,11 +675,11 @@ class PlatoonMethod(Method):
             if (v.kind == CAV and v.zone == CZ and v.id not in self.member_of and v.id not in self.led
                     and v.approach not in started
                     and v.dist_to_stop_m > float(self.opts["min_plan_distance_m"])
-                    and self._storage_retry_s.get(v.id, -math.inf) <= t):
+                    and self._retry_first_plan_s.get(v.id, -math.inf) <= t):
                 if self._plan(snap, v, None):
                     started.add(v.approach)
-                    self._storage_retry_s.pop(v.id, None)
-                elif v.id not in self._storage_retry_s or self._storage_retry_s[v.id] <= t:
+                    self._retry_first_plan_s.pop(v.id, None)
+                elif v.id not in self._retry_first_plan_s or self._retry_first_plan_s[v.id] <= t:
                     self.led.add(v.id)     # no platoon possible (no signal ahead): leave it to SUMO
         # 4. commands for the step that follows
         for vid in self._to_release:
@@ -737,6 +771,7 @@ class PlatoonMethod(Method):
 
     def on_start(self, context) -> None:
         super().on_start(context)
+        self._zone_spec = {z.lane: z for z in context.layout.zones}
         if self.opts["storage_guard"]:
             # a column slower than half of v* passes fewer vehicles a second (v / (L + d_safe + tau v),
             # 0.44 veh/s with Table 1) than a green feeds it at saturation: it fills the approach
@@ -788,6 +823,8 @@ class PlatoonMethod(Method):
                                if self.planned_commands else 0.0),
             "override_steps": len(deficits),
             "override_deficit_median_mps": round(statistics.median(deficits), 4) if deficits else None,
+            "lone_cav_plans": self.opts["lone_cav_plans"],
+            "lone_cavs_unplanned": len(self.lone_unplanned),
             "storage_guard": bool(self.opts["storage_guard"]),
             **({"storage_guarded_approaches": [], "storage_refusals": 0, "storage_ended": 0}
                if self.storage is None else self.storage.metrics()),

@@ -23,6 +23,11 @@ PLATOON_TIMINGS = ("whole", "lead")
 UNGUIDED_TERMINAL_SPEEDS = ("own", "v_star")
 
 
+#: Where a platoon of a lone CAV (no guided vehicle, no trailing CAV) is planned (option
+#: ``lone_cav_plans``): "with_oz" = on approaches with an OZ; "always"; "never".
+LONE_CAV_PLANS = ("with_oz", "always", "never")
+
+
 #: Largest fixed ``plan_latency_s`` accepted [s]: a plan computed for a state predicted further ahead
 #: than this is a prediction, not a plan from measurements.
 MAX_PLAN_LATENCY_S = 10.0
@@ -65,6 +70,7 @@ PLATOON_DEFAULTS: dict[str, Any] = {
     "oz_advice": False,
     "oz_advice_min_speed_mps": 5.0,
     "storage_guard": True,
+    "lone_cav_plans": "with_oz",
 }
 
 
@@ -133,6 +139,10 @@ def check_platoon_options(method: str, opts: Mapping[str, Any]) -> None:
         raise ConfigError(f"method {method!r}: option 'unguided_terminal_speed' must be "
                           + " or ".join(repr(c) for c in UNGUIDED_TERMINAL_SPEEDS)
                           + f", got {opts['unguided_terminal_speed']!r}")
+    if opts["lone_cav_plans"] not in LONE_CAV_PLANS:
+        raise ConfigError(f"method {method!r}: option 'lone_cav_plans' must be "
+                          + " or ".join(repr(c) for c in LONE_CAV_PLANS)
+                          + f", got {opts['lone_cav_plans']!r}")
     lat = opts["plan_latency_s"]
     if not (lat == "measured" or (isinstance(lat, (int, float)) and not isinstance(lat, bool)
                                   and math.isfinite(lat) and 0 <= lat <= MAX_PLAN_LATENCY_S)):
