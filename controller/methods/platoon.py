@@ -771,15 +771,16 @@ class PlatoonMethod(Method):
 
     def on_start(self, context) -> None:
         super().on_start(context)
-        self._zone_spec = {z.lane: z for z in context.layout.zones}
-        if self.opts["storage_guard"]:
-            # a column slower than half of v* passes fewer vehicles a second (v / (L + d_safe + tau v),
-            # 0.44 veh/s with Table 1) than a green feeds it at saturation: it fills the approach
-            guard = StorageGuard(context.layout, self.params, 0.5 * self.coordinator.v_star)
-            self.storage = guard if guard.active else None
         if self.problem_recorder is not None and context.output_dir is None:
             raise ConfigError(f"method {self.name!r}: option 'record_problems' needs an output folder "
                               "(ControllerListener(output_dir=...); runs of the runner have one)")
+        layout = context.layout
+        self._zone_spec = {z.lane: z for z in layout.zones} if layout is not None else {}
+        if self.opts["storage_guard"] and layout is not None:
+            # a column slower than half of v* passes fewer vehicles a second (v / (L + d_safe + tau v),
+            # 0.44 veh/s with Table 1) than a green feeds it at saturation: it fills the approach
+            guard = StorageGuard(layout, self.params, 0.5 * self.coordinator.v_star)
+            self.storage = guard if guard.active else None
 
     def on_finish(self) -> dict[str, Any]:
         if self.problem_recorder is not None and self.context is not None \
