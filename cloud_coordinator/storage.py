@@ -4,11 +4,11 @@ A lead CAV planned to arrive at the green's start drives slowly through its CZ, 
 behind it (its platoon and whoever arrives later) follows it at that speed. The column starts
 further up the approach than a queue at the stop line would, and a slow column of BLOV vehicles
 is long: BLOV's equilibrium headway (eq. 14) is 17.6 m at 0.1 m/s and 20 m at 5.9 m/s with
-Table 1, against SUMO's ``L + d_safe + tau*v`` (7.5 m standing) for a CAV that SUMO drives. On an approach that ends at an upstream junction within the CZ
-(a truncated CZ), the column can reach that junction and block it, which a queue at the stop line
-would not have done. Measured on a generated 3x3 grid with 98 m approaches: stopped vehicles
-within 15 m of the approach's start in 100-600 steps per run under 1+n+1, about none without
-control (docs/methods.md, "Storage guard").
+Table 1, against SUMO's ``L + d_safe + tau*v`` (7.5 m standing) for a CAV that SUMO drives. On
+an approach that ends at an upstream junction within the CZ (a truncated CZ), the column can reach
+that junction and block it, which a queue at the stop line would not have done. Measured on a generated 3x3 grid with 98 m approaches (6 seeds): 180-830
+vehicle-steps per run standing within 15 m of the approach's start under 1+n+1 without the guard,
+0-7 under ``none``, 1-103 with the guard (docs/methods.md, "Storage guard").
 
 :func:`storage_needed_m` gives, along a plan, the road from the stop line to the end of the
 column behind the lead; a plan needs no more than the approach's length less a margin
