@@ -88,7 +88,7 @@ def test_a_nonsense_approach_length_or_slow_speed_is_refused():
 import math
 from types import SimpleNamespace
 
-from controller.methods.storage_guard import StorageGuard
+from controller.methods.short_approaches import StorageGuard
 from controller.snapshot import SnapshotVehicle, ZoneLayout, ZoneSpec
 
 
@@ -161,3 +161,34 @@ def test_a_plan_is_checked_with_the_vehicles_behind_its_lead_by_kind():
     assert guard.check(cavs, lead, plan).fits
     # a lead on a full CZ is not guarded
     assert guard.check(snap, _veh("L2", "CAV", "E_0", 40.0), plan) is None
+
+
+# --- the first plan on approaches without an OZ (pure) ----------------------------------------
+
+from controller.methods.short_approaches import first_plan_wait_s
+
+BLIND = _zone("W.t_0", "W_0", 98.0, True)                      # no OZ detector
+SEEN = ZoneSpec("N_0", "N", "OZ_N_0", "CZ_N_0", ("N_0",), ("N_0",), 300.0, False)
+
+
+def test_formation_on_a_blind_approach_waits_for_the_guidance_range():
+    # just entered: 2 m into the CZ, followers in 30 m are not seen yet
+    assert first_plan_wait_s(BLIND, 96.0, False, 30.0, 30.0, "with_oz") == (0.5, False)
+    # 30 m in: a platoon with members plans now
+    assert first_plan_wait_s(BLIND, 68.0, False, 30.0, 30.0, "with_oz") == (None, False)
+    # close to the minimum planning distance it does not wait any more
+    assert first_plan_wait_s(BLIND, 30.5, False, 30.0, 30.0, "with_oz") == (None, False)
+    # with an OZ nobody waits
+    assert first_plan_wait_s(SEEN, 296.0, False, 30.0, 30.0, "with_oz") == (None, False)
+
+
+@pytest.mark.parametrize("mode, blind_lone, seen_lone", [
+    ("with_oz", (1.0, True), (None, False)),
+    ("always", (None, False), (None, False)),
+    ("never", (1.0, True), (1.0, True)),
+])
+def test_lone_cavs_are_planned_where_lone_cav_plans_allows(mode, blind_lone, seen_lone):
+    assert first_plan_wait_s(BLIND, 60.0, True, 30.0, 30.0, mode) == blind_lone
+    assert first_plan_wait_s(SEEN, 200.0, True, 30.0, 30.0, mode) == seen_lone
+    # a platoon with members is never held back as lone
+    assert first_plan_wait_s(BLIND, 60.0, False, 30.0, 30.0, mode) == (None, False)

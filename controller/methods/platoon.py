@@ -36,7 +36,7 @@ from controller.methods.base import Method, register_method
 from controller.methods.failsafes import FAILSAFES, apply_failsafes
 from controller.methods.platoon_options import PLATOON_DEFAULTS, check_platoon_options
 from controller.methods.platoon_records import ActivePlatoon as _Active, PlatoonRecord, record_row
-from controller.methods.storage_guard import StorageGuard
+from controller.methods.short_approaches import StorageGuard, first_plan_wait_s
 from controller.methods.prediction import (arrival_time, clear_time, free_vehicle_prediction, green_to_use,
                                           plan_arrays, plan_state_at)
 from controller.snapshot import CAV, CZ, MZ
@@ -170,8 +170,6 @@ class PlatoonMethod(Method):
         """Approach lane -> its ZoneSpec (made at the start)."""
         self.lone_unplanned: set[str] = set()
         """Lone CAVs left to SUMO by ``lone_cav_plans`` (at least once)."""
-        self._storage_checked_s: dict[str, float] = {}
-        """Lead id -> when the storage guard last checked its running plan [s]."""
 
     # --- helpers ------------------------------------------------------------------------------
     def _plan_vehicle(self, v: "SnapshotVehicle") -> PlanVehicle:
@@ -363,7 +361,12 @@ class PlatoonMethod(Method):
                     self._cut_from[vid] = tail_deadline
                 psnap = self._cut(psnap, carried)
             if previous is None:
-                wait = self._first_plan_wait_s(lead, psnap)
+                wait, lone = first_plan_wait_s(self._zone_spec.get(lead.approach), float(lead.dist_to_stop_m),
+                                               not psnap.guided and psnap.trailing is None, self.max_gap_m,
+                                               float(self.opts["min_plan_distance_m"]),
+                                               self.opts["lone_cav_plans"])
+                if lone:
+                    self.lone_unplanned.add(lead.id)
                 if wait is not None:
                     self._retry_first_plan_s[lead.id] = snap.time_s + wait
                     return False
@@ -384,17 +387,11 @@ class PlatoonMethod(Method):
             reason = f"exception:{type(exc).__name__}"
             log.warning("t=%.1f platoon %s: planning raised %s: %s; CAVs follow SUMO", snap.time_s,
                         lead.id, type(exc).__name__, exc)
+            if previous is not None:
+                self._stop_following(previous, reason, snap.time_s + float(self.opts["retry_period_s"]))
+                return True
             self.counts["fallbacks"] += 1
             self.fallback_reasons[reason] = self.fallback_reasons.get(reason, 0) + 1
-            if previous is not None:
-                previous.record.fallbacks += 1
-                previous.record.fallback_reasons.append(reason)
-                if previous.following:
-                    self._to_release.update(v for v in (previous.lead_id, previous.trailing_id,
-                                                        *previous.guided_ids) if v)
-                previous.following = False
-                previous.next_retry_s = snap.time_s + float(self.opts["retry_period_s"])
-                return True
             return False
         if self.problem_recorder is not None:
             self.problem_recorder.record(psnap, window, snap.time_s, warm, ahead, plan, terminal)
@@ -464,30 +461,6 @@ class PlatoonMethod(Method):
         self._colour(act, snap)
         return True
 
-    def _first_plan_wait_s(self, lead: "SnapshotVehicle", psnap: PlatoonSnapshot) -> float | None:
-        """How long a lead's first plan waits [s], or None to plan now (docs/methods.md, "Approaches
-        without an OZ").
-
-        On an approach without an OZ the vehicles behind a CAV that has just entered the CZ are not
-        observed yet: the platoon is formed once the lead is the guidance range ``max_gap_m`` into the
-        CZ (or close to ``min_plan_distance_m``). A platoon of the lead alone (no guided vehicle, no
-        trailing CAV) is planned only where ``lone_cav_plans`` allows it: "with_oz" (default)
-        where an OZ observes its approach, "always", "never"; else the CAV stays with SUMO and
-        tries again a second later (followers may have come into range).
-        """
-        mode = self.opts["lone_cav_plans"]
-        spec = self._zone_spec.get(lead.approach)
-        blind = spec is not None and spec.oz_detector is None and spec.cz_length_m is not None
-        dist = float(lead.dist_to_stop_m)
-        if blind and float(spec.cz_length_m) - dist < self.max_gap_m \
-                and dist > float(self.opts["min_plan_distance_m"]) + 1.0:
-            return 0.5
-        lone = not psnap.guided and psnap.trailing is None
-        if lone and (mode == "never" or (mode == "with_oz" and blind)):
-            self.lone_unplanned.add(lead.id)
-            return 1.0
-        return None
-
     def _storage_refuse(self, snap: "Snapshot", lead: "SnapshotVehicle", previous: _Active | None,
                         fit) -> bool:
         """A plan that would fill the lead's approach is not applied: its CAVs stay with SUMO and
@@ -518,12 +491,9 @@ class PlatoonMethod(Method):
     def _storage_still_fits(self, snap: "Snapshot", lead: "SnapshotVehicle", act: _Active) -> bool:
         """Once a second: does the running plan still leave room behind the lead (arrivals may
         exceed the measured rate)? A plan that does not is ended."""
-        if self.storage is None or not act.following:
-            return True
         t = snap.time_s
-        if t < self._storage_checked_s.get(act.lead_id, -math.inf) + 1.0 - 1e-9:
+        if self.storage is None or not act.following or not self.storage.check_due(act.lead_id, t):
             return True
-        self._storage_checked_s[act.lead_id] = t
         fit = self.storage.check(snap, lead, act.plan, from_s=t)
         if fit is None or fit.fits:
             return True
@@ -598,7 +568,6 @@ class PlatoonMethod(Method):
             self._cut_from.pop(vid, None)
             self._lead_again_until.pop(vid, None)
             self._retry_first_plan_s.pop(vid, None)
-            self._storage_checked_s.pop(vid, None)
         self._track(snap, actuator)
         self._track_tails(snap)
         if self.storage is not None:

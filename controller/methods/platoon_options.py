@@ -9,6 +9,7 @@ import math
 from typing import Any, Mapping
 
 from controller.errors import ConfigError
+from controller.methods.short_approaches import LONE_CAV_PLANS
 
 __all__ = ["PLATOON_DEFAULTS", "PLATOON_TIMINGS", "check_platoon_options"]
 
@@ -21,11 +22,6 @@ PLATOON_TIMINGS = ("whole", "lead")
 #: Terminal speed of a platoon without guided vehicles (option ``unguided_terminal_speed``): "own" =
 #: the lead's speed when the platoon forms (at least v*, at most v_max); "v_star" = eq. 13's v*.
 UNGUIDED_TERMINAL_SPEEDS = ("own", "v_star")
-
-
-#: Where a platoon of a lone CAV (no guided vehicle, no trailing CAV) is planned (option
-#: ``lone_cav_plans``): "with_oz" = on approaches with an OZ; "always"; "never".
-LONE_CAV_PLANS = ("with_oz", "always", "never")
 
 
 #: Largest fixed ``plan_latency_s`` accepted [s]: a plan computed for a state predicted further ahead

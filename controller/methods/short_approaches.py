@@ -1,20 +1,25 @@
-"""Storage guard of the platoon methods (option ``storage_guard``): no plan that fills a short approach.
+"""Short approaches (a user's network): the storage guard and the first plan on approaches without an OZ.
 
-On an approach whose CZ is truncated (the approach ends at an upstream junction within the CZ
-length), a lead planned to arrive at the green's start leads a slow column that can reach back
-into the upstream junction. The guard measures, per approach, the vehicles behind the lead and the
-rate at which vehicles enter it, and asks :func:`cloud_coordinator.storage.plan_fits_storage`
-whether the column behind the lead stays inside the approach along the plan. A plan that does not
-fit is not applied (the CAVs stay with SUMO, as without control); a running plan that stops
-fitting (more arrivals than measured) is ended. Rules: docs/methods.md, "Storage guard".
+**Storage guard** (option ``storage_guard``): on an approach whose CZ is truncated (the approach
+ends at an upstream junction within the CZ length), a lead planned to arrive at the green's start
+leads a slow column that can reach back into the upstream junction. :class:`StorageGuard`
+measures, per approach, the vehicles behind the lead and the rate at which vehicles enter it, and
+asks :func:`cloud_coordinator.storage.plan_fits_storage` whether the column behind the lead stays
+inside the approach along the plan. A plan that does not fit is not applied (the CAVs stay with
+SUMO, as without control); a running plan that stops fitting (more arrivals than measured) is
+ended. Approach lanes that share their upstream-most CZ lane (one road lane that splits into turn
+lanes before the line) share one storage: their vehicles and arrivals are counted together.
 
-Approach lanes that share their upstream-most CZ lane (one road lane that splits into turn lanes
-before the line) share one storage: their vehicles and arrivals are counted together.
+**Approaches without an OZ** (:func:`first_plan_wait_s`, option ``lone_cav_plans``): the first
+plan waits until followers in guidance range can be seen, and a lone CAV stays with SUMO there.
+
+Rules and measurements: docs/methods.md, "Approaches without an OZ" and "Storage guard".
 """
 
 from __future__ import annotations
 
 import collections
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -25,9 +30,9 @@ from controller.snapshot import CAV, HDV
 if TYPE_CHECKING:
     from cloud_coordinator.coordinator import Plan
     from cloud_coordinator.params import Params
-    from controller.snapshot import Snapshot, SnapshotVehicle, ZoneLayout
+    from controller.snapshot import Snapshot, SnapshotVehicle, ZoneLayout, ZoneSpec
 
-__all__ = ["StorageGuard"]
+__all__ = ["LONE_CAV_PLANS", "StorageGuard", "first_plan_wait_s"]
 
 #: arrival rates are measured over this many seconds of simulation [s] (about one or two cycles)
 ARRIVAL_WINDOW_S = 120.0
@@ -57,6 +62,8 @@ class StorageGuard:
         """(storage group, kind) -> times [s] at which vehicles of that kind entered it lately."""
         self._seen: set[str] = set()
         self._start_s: float | None = None
+        self._checked_s: dict[str, float] = {}
+        """Lead id -> when its running plan was last checked [s]."""
         self.refused = 0
         """Plans not applied because they did not fit."""
         self.ended = 0
@@ -76,6 +83,7 @@ class StorageGuard:
             self._start_s = t
         for vid in snap.arrived:
             self._seen.discard(vid)
+            self._checked_s.pop(vid, None)
         for v in snap.vehicles.values():
             group = self.group_of.get(v.approach)
             if group is None:
@@ -123,6 +131,38 @@ class StorageGuard:
                                  arrivals_krauss_per_s=self.arrivals_per_s(group, CAV, t0),
                                  slow_speed_mps=self.slow_speed_mps)
 
+    def check_due(self, lead_id: str, t_s: float, period_s: float = 1.0) -> bool:
+        """Whether a running plan of ``lead_id`` is due for its check (once every ``period_s``);
+        a True answer counts as the check."""
+        if t_s < self._checked_s.get(lead_id, -math.inf) + period_s - 1e-9:
+            return False
+        self._checked_s[lead_id] = t_s
+        return True
+
     def metrics(self) -> dict[str, object]:
         return {"storage_guarded_approaches": sorted(self.group_of), "storage_refusals": self.refused,
                 "storage_ended": self.ended}
+
+
+#: ``lone_cav_plans``: where a platoon of a lone CAV (no guided vehicle, no trailing CAV) is planned
+LONE_CAV_PLANS = ("with_oz", "always", "never")
+
+
+def first_plan_wait_s(zone: "ZoneSpec | None", lead_dist_m: float, lone: bool, guidance_range_m: float,
+                      min_plan_distance_m: float, lone_cav_plans: str) -> tuple[float | None, bool]:
+    """(how long a lead's first plan waits [s] or None to plan now, whether it waits as a lone CAV).
+
+    On an approach without an OZ the vehicles behind a CAV that has just entered the CZ are not
+    observed yet: the platoon is formed once the lead is ``guidance_range_m`` into the CZ (or close
+    to ``min_plan_distance_m``), 0.5 s at a time. A lone platoon (``lone``: no guided vehicle, no
+    trailing CAV) is planned only where ``lone_cav_plans`` allows it: "with_oz" where an OZ observes
+    its approach, "always", "never"; else it tries again a second later (followers may have come
+    into range).
+    """
+    blind = zone is not None and zone.oz_detector is None and zone.cz_length_m is not None
+    if blind and float(zone.cz_length_m) - lead_dist_m < guidance_range_m \
+            and lead_dist_m > min_plan_distance_m + 1.0:
+        return 0.5, False
+    if lone and (lone_cav_plans == "never" or (lone_cav_plans == "with_oz" and blind)):
+        return 1.0, True
+    return None, False
