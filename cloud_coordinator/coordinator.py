@@ -11,7 +11,9 @@ from __future__ import annotations
 import logging
 import time
 from collections import OrderedDict
+from bisect import bisect_right
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Mapping
 
 import numpy as np
@@ -28,6 +30,29 @@ from .solvers import IpoptBackend, SolveResult, SolverOptions, make_backend
 from .timing import SignalWindow, terminal_time
 
 log = logging.getLogger(__name__)
+
+
+def interp_scalar(x: float, xp: list[float], fp: list[float]) -> float:
+    """``float(np.interp(x, xp, fp))`` for one finite ``x`` and increasing ``xp`` (Python lists),
+    bit for bit: the same search and the same arithmetic as numpy's ``interp`` (slope of the
+    interval times the distance from its left node, plus its left value), without numpy's call
+    overhead."""
+    if x < xp[0]:
+        return fp[0]
+    last = len(xp) - 1
+    if x >= xp[last]:
+        return fp[last]
+    j = bisect_right(xp, x) - 1
+    xj = xp[j]
+    if xj == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xj)
+    out = slope * (x - xj) + fp[j]
+    if out != out:                  # numpy's NaN rule: from the right node, then the flat value
+        out = slope * (x - xp[j + 1]) + fp[j + 1]
+        if out != out and fp[j] == fp[j + 1]:
+            out = fp[j]
+    return out
 
 METHODS = ("1+n+1", "1+n")
 
@@ -179,13 +204,22 @@ class Plan:
         this plan does not control.
         """
         if vehicle_id == self.lead_id:
-            v = self.lead_speed
+            v = self._speed_lists[1]
         elif self.trailing_id is not None and vehicle_id == self.trailing_id:
-            v = self.trailing_speed
+            v = self._speed_lists[2]
         else:
             raise KeyError(f"vehicle {vehicle_id!r} is not controlled by this plan "
                            f"(controlled: {self.controlled_ids})")
-        return float(np.interp(t_abs_s, self.t_grid, v))
+        return interp_scalar(float(t_abs_s), self._speed_lists[0], v)
+
+    @cached_property
+    def _speed_lists(self) -> tuple[list[float], list[float], list[float] | None]:
+        """(node times, lead speeds, trailing speeds) as Python lists, for :meth:`commanded_speed`,
+        which runs once per controlled CAV and step: a scalar ``np.interp`` costs several times the
+        arithmetic."""
+        trailing = None if self.trailing_speed is None else np.asarray(self.trailing_speed, float).tolist()
+        return (np.asarray(self.t_grid, float).tolist(), np.asarray(self.lead_speed, float).tolist(),
+                trailing)
 
     def commanded_accel(self, vehicle_id: str, t_abs_s: float) -> float:
         """Planned acceleration [m/s^2] of a controlled CAV at ``t_abs_s`` (0 outside the grid)."""

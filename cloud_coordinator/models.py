@@ -10,6 +10,7 @@ front-bumper difference ``x[i-1] - x[i]`` (vehicle length included), as in eq. 3
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import casadi as ca
@@ -186,6 +187,11 @@ def krauss_safe_speed(gap_m: Any, leader_speed_mps: Any, params: Params) -> Any:
     b = -params.a_min_mps2
     bt = b * params.cav_time_gap_s
     root = bt * bt + leader_speed_mps * leader_speed_mps + 2.0 * b * (gap_m - params.d_safe_m)
+    if type(root) is float:         # one CAV's failsafe, every step: the same numbers without numpy
+        if root != root:
+            return root
+        speed = -bt + math.sqrt(root if root > 0.0 else 0.0)
+        return speed if speed > 0.0 else 0.0
     return np.maximum(0.0, -bt + np.sqrt(np.maximum(root, 0.0)))
 
 

@@ -247,3 +247,20 @@ def test_fuel_function_is_the_models_fuel_rate(n, trailing, eps):
         u = rng.uniform(-3.0, 2.0, mdl.n_controls)
         want = float(mdl.fuel_rate(x, u, eps, None if eps is None else 0.1))
         assert float(fn(x, u)) == pytest.approx(want, rel=1e-12, abs=1e-12)
+
+
+def test_interp_scalar_is_numpy_interp_bit_for_bit():
+    """Plan.commanded_speed's scalar interpolation: numpy's interp on the same nodes, at nodes,
+    between them, before and after the grid, with repeated values."""
+    from cloud_coordinator.coordinator import interp_scalar
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        n = int(rng.integers(2, 60))
+        t0 = rng.uniform(0.0, 3000.0)
+        xp = t0 + np.linspace(0.0, rng.uniform(1.0, 60.0), n)
+        fp = rng.uniform(0.0, 15.0, n)
+        fp[rng.integers(0, n)] = fp[0]
+        xs = np.concatenate([rng.uniform(xp[0] - 5.0, xp[-1] + 5.0, 40), xp,
+                             t0 + np.round(rng.uniform(-1.0, 70.0, 20), 1)])
+        got = [interp_scalar(float(x), xp.tolist(), fp.tolist()) for x in xs]
+        np.testing.assert_array_equal(got, np.interp(xs, xp, fp))

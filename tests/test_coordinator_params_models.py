@@ -183,3 +183,18 @@ def test_package_does_not_import_sumo():
             "print(','.join(bad)); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, f"SUMO modules imported: {r.stdout} {r.stderr}"
+
+
+def test_krauss_safe_speed_scalar_path_equals_the_array_path():
+    """The float fast path (one CAV's failsafe per step) gives the numpy path's numbers bit for bit,
+    including a negative root (0) and NaN."""
+    from cloud_coordinator.models import krauss_safe_speed
+    p = Params()
+    rng = np.random.default_rng(3)
+    gaps = np.concatenate([rng.uniform(-30.0, 200.0, 4000), [p.d_safe_m, 0.0, -1e9, np.nan]])
+    leaders = np.concatenate([rng.uniform(0.0, 16.0, 4000), [0.0, 0.0, 5.0, 1.0]])
+    arrays = krauss_safe_speed(gaps, leaders, p)
+    scalars = np.array([krauss_safe_speed(float(g), float(v), p) for g, v in zip(gaps, leaders)])
+    assert all(type(krauss_safe_speed(float(g), 1.0, p)) is float for g in gaps[:5])
+    np.testing.assert_array_equal(scalars, arrays)
+    assert np.count_nonzero(arrays == 0.0) > 0        # the clipped branch was exercised

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 import statistics
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 from cloud_coordinator.coordinator import Plan
@@ -110,9 +110,16 @@ class ActivePlatoon:
     """The plan the CAVs follow until ``apply_at_s`` (None: they are not commanded until then)."""
 
 
+#: the record's fields in their order (the keys of a metrics.json row, before the derived ones)
+_RECORD_FIELDS = tuple(f.name for f in fields(PlatoonRecord))
+
+
 def record_row(r: PlatoonRecord) -> dict[str, Any]:
     """The metrics.json row of a record: per-step lists summarised, the derived flags added."""
-    row = asdict(r)
+    # field by field, not dataclasses.asdict: asdict deep-copies the per-step lists only for them to
+    # be summarised here (a fifth of the end of a one-hour run); every field holds plain values
+    row = {name: (list(value) if isinstance(value, list) else value)
+           for name, value in ((f, getattr(r, f)) for f in _RECORD_FIELDS)}
     errs = row.pop("plan_speed_error_mps")
     deficits = row.pop("override_deficit_mps")
     row["override_deficit_median_mps"] = round(statistics.median(deficits), 4) if deficits else None
