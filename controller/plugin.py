@@ -38,7 +38,7 @@ from controller.snapshot import FUEL_EXIT_DISTANCE_M, Snapshot, SnapshotReader, 
 __all__ = ["ControllerListener", "SUMO_DEFAULT_LANE_CHANGE_MODE", "STEP_PHASES"]
 
 #: phases of one controller step timed in :attr:`ControllerListener.step_profile_s`
-STEP_PHASES = ("sumo", "snapshot", "actuator_bind", "recorder", "lane_lock", "blov", "method", "faults")
+STEP_PHASES = ("sumo", "subscription_results", "snapshot", "actuator_bind", "recorder", "lane_lock", "blov", "method", "faults")
 
 #: SUMO's default laneChangeMode
 SUMO_DEFAULT_LANE_CHANGE_MODE = 1621
@@ -144,6 +144,7 @@ class ControllerListener(traci.StepListener):
             prof["sumo"] += t0 - self._left_s
         if not self._started:
             self._start()
+        results_before = self.reader.results_s
         snap = self.reader.read()
         self.snapshot = snap
         self.steps += 1
@@ -175,7 +176,9 @@ class ControllerListener(traci.StepListener):
         if self.blov is not None:
             self.blov.step_cavs(snap, self.actuator)     # after every other source's commands
         t8 = clock()
-        prof["snapshot"] += t1 - t0
+        results = self.reader.results_s - results_before
+        prof["subscription_results"] += results
+        prof["snapshot"] += t1 - t0 - results
         prof["actuator_bind"] += t2 - t1
         prof["recorder"] += t3 - t2
         prof["lane_lock"] += t4 - t3

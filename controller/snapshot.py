@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import time
 import types
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -403,6 +404,10 @@ class SnapshotReader:
         self._subscribed: set[str] = set()
         self._started = False
         self.step_length_s = 0.0
+        self.results_s = 0.0
+        """Wall time [s] spent in SUMO's subscription-result calls of :meth:`read`, summed over the
+        run: the conversion of SUMO's results into Python dicts, which no code of ours can shorten
+        (the rest of a read is our Python)."""
 
     # -- set-up ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -486,7 +491,10 @@ class SnapshotReader:
         if not self._started:
             self.start()
         sim = self.sim
+        clock = time.perf_counter
+        t0 = clock()
         sres = sim.simulation.getSubscriptionResults()
+        results_s = clock() - t0
         departed = tuple(sres.get(tc.VAR_DEPARTED_VEHICLES_IDS, ()))
         arrived = tuple(sres.get(tc.VAR_ARRIVED_VEHICLES_IDS, ()))
         time_s = float(sres.get(tc.VAR_TIME, sim.simulation.getTime()))
@@ -500,8 +508,10 @@ class SnapshotReader:
             self._veh_type_id.pop(vid, None)
             line_odo.pop(vid, None)
             span_only.discard(vid)
+        t0 = clock()
         dres = sim.lanearea.getAllSubscriptionResults()
         tres = sim.trafficlight.getSubscriptionResults(self.layout.tls_id)
+        results_s += clock() - t0
         tls_state = tres.get(tc.TL_RED_YELLOW_GREEN_STATE, "") if tres else ""
 
         zone_of: dict[str, tuple[str, str]] = {}
@@ -524,7 +534,9 @@ class SnapshotReader:
             elif vid in span_only:        # back in a zone within the span (a loop route): observed as usual
                 span_only.discard(vid)
                 self._subscribe_vehicle(vid)
+        t0 = clock()
         vres = sim.vehicle.getAllSubscriptionResults()
+        self.results_s += results_s + clock() - t0
 
         type_ids = self._veh_type_id
         end_dist = self._lane_end_dist

@@ -87,5 +87,7 @@ def test_benchmark_sim_only_runs_the_chosen_methods(tmp_path):
     assert set(STEP_PHASES) <= set(prof["none"])
     assert prof["none"]["snapshot"] > 0 and prof["none"]["blov"] > 0 and prof["none"]["recorder"] > 0
     assert prof["snapshot_only"]["snapshot"] > 0
+    # the libsumo result calls are timed apart from the reader's Python, in both runs that read
+    assert prof["none"]["subscription_results"] > 0 and prof["snapshot_only"]["subscription_results"] > 0
     assert all(sim["cpu_ratio_to_plain"][m] > 0 for m in ("snapshot_only", "none"))
     assert "per-step profile [ms per step]" in proc.stdout

@@ -464,8 +464,9 @@ def print_step_profile(profile: dict) -> None:
         return
     phases = [p for p in ("sumo", *STEP_PHASES[1:], "other", "total")
               if any(p in row for row in profile.values())]
-    print("\nper-step profile [ms per step]: sumo = SUMO's step (and the run loop), snapshot = the "
-          "state read, method = on_step/on_control, other = start-up and output")
+    print("\nper-step profile [ms per step]: sumo = SUMO's step (and the run loop), subscription_results = "
+          "libsumo's result calls, snapshot = the reader's Python, method = on_step/on_control, "
+          "other = start-up and output")
     print(f"{'run':<16} " + " ".join(f"{p[:13]:>13}" for p in phases))
     for name, row in profile.items():
         print(f"{name:<16} " + " ".join(f"{_fmt(row.get(p), '.3f'):>13}" for p in phases))

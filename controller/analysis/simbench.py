@@ -83,7 +83,8 @@ elif spec["kind"] == "snapshot":
         read_s += clock() - r0
     sim_s = libsumo.simulation.getTime()
     libsumo.close()
-    extra = {{"step_profile_s": {{"snapshot": read_s}}}}
+    extra = {{"step_profile_s": {{"subscription_results": reader.results_s,
+                                  "snapshot": read_s - reader.results_s}}}}
 else:
     from controller.runs.config import RunConfig
     from controller.runs.runner import RunSpec, run_one
@@ -219,7 +220,7 @@ def step_profile(results: dict[str, dict[str, Any]], step_s: float) -> dict[str,
         if name == "plain_sumo":
             phases = {"sumo": r["wall_s"]}
         elif name == "snapshot_only":
-            phases = {"sumo": r["wall_s"] - phases.get("snapshot", 0.0), **phases}
+            phases = {"sumo": r["wall_s"] - sum(phases.values()), **phases}
         row = {k: 1e3 * v / steps for k, v in phases.items()}
         row["other"] = 1e3 * (r["wall_s"] - sum(phases.values())) / steps
         row["total"] = 1e3 * r["wall_s"] / steps
