@@ -81,6 +81,14 @@ class CoordinatorOptions:
     """"1+n" predicts its guided vehicles with p = 1 (no backward-looking effect, the paper's
     benchmark); True predicts them with the plant's p, so that an ablation can show the effect of
     the trailing CAV apart from the effect of the prediction model."""
+    short_platoon_intervals: int | None = None
+    """Number N of control intervals for platoons of at most ``short_platoon_max_guided`` guided
+    vehicles (None: ``ocp.n_intervals`` for every platoon). N is then a function of the structure,
+    so each structure still has one solver. Measured (docs/performance.md): with N = 25 the short
+    platoons of one hour of flows solve 20-40 % faster with the same traffic outcome, while ten
+    guided vehicles at N = 25 burned 6.7 % more fuel over the paper's phase sweep."""
+    short_platoon_max_guided: int = 1
+    """Largest number of guided vehicles that ``short_platoon_intervals`` applies to."""
     max_cached_solvers: int | None = None
     """Most platoon structures whose built solvers are kept (the least recently used is dropped
     first and rebuilt when needed again); None keeps all. Each costs memory (a cold and a warm
@@ -94,6 +102,14 @@ class CoordinatorOptions:
                 raise CoordinatorError(f"CoordinatorOptions.{name}: must be finite and > 0, got {v!r}")
         if self.min_horizon_s >= self.max_horizon_s:
             raise CoordinatorError("CoordinatorOptions.min_horizon_s: must be < max_horizon_s")
+        k = self.short_platoon_intervals
+        if k is not None and (isinstance(k, bool) or not isinstance(k, int) or k < 2):
+            raise CoordinatorError(f"CoordinatorOptions.short_platoon_intervals: must be an integer >= 2 "
+                                   f"or None, got {k!r}")
+        g = self.short_platoon_max_guided
+        if isinstance(g, bool) or not isinstance(g, int) or g < 0:
+            raise CoordinatorError(f"CoordinatorOptions.short_platoon_max_guided: must be an integer "
+                                   f">= 0, got {g!r}")
         m = self.max_cached_solvers
         if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 1):
             raise CoordinatorError(f"CoordinatorOptions.max_cached_solvers: must be an integer >= 1 "
@@ -279,7 +295,7 @@ class Coordinator:
         budget = min(solver_opts.max_wall_time_s, self.options.time_budget_s)
         if budget != solver_opts.max_wall_time_s:
             solver_opts = replace(solver_opts, max_wall_time_s=budget)
-        backend = make_backend(model, self.options.ocp, solver_opts)
+        backend = make_backend(model, self.ocp_options_for(model), solver_opts)
         self._cache[key] = backend
         limit = self.options.max_cached_solvers
         while limit is not None and len(self._cache) > limit:
@@ -287,6 +303,14 @@ class Coordinator:
             self.solvers_dropped += 1
             log.debug("dropped the solver of structure %s (max_cached_solvers=%d)", dropped, limit)
         return backend, time.perf_counter() - t0
+
+    def ocp_options_for(self, model: PlatoonModel) -> OcpOptions:
+        """The OCP options of a structure: ``options.ocp``, with ``short_platoon_intervals`` as N for
+        a platoon of at most ``short_platoon_max_guided`` guided vehicles."""
+        o = self.options
+        if o.short_platoon_intervals is not None and model.n_guided <= o.short_platoon_max_guided:
+            return replace(o.ocp, n_intervals=o.short_platoon_intervals)
+        return o.ocp
 
     @property
     def cached_structures(self) -> tuple[tuple, ...]:

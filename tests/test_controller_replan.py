@@ -96,6 +96,16 @@ def test_bool_options_are_refused_naming_the_option(key, bad):
         create_method("1+n+1", Params(), {key: bad})
 
 
+def test_short_platoon_intervals_reach_the_coordinator():
+    method = create_method("1+n+1", Params(), {"short_platoon_intervals": 20, "short_platoon_max_guided": 3,
+                                                "n_intervals": 40})
+    c = method.coordinator
+    assert (c.options.short_platoon_intervals, c.options.short_platoon_max_guided) == (20, 3)
+    from cloud_coordinator.dynamics import PlatoonModel
+    assert c.ocp_options_for(PlatoonModel(3, True, Params())).n_intervals == 20
+    assert c.ocp_options_for(PlatoonModel(4, True, Params())).n_intervals == 40
+
+
 def test_exact_cav_states_reaches_the_coordinator():
     assert create_method("1+n+1", Params(), {}).coordinator.options.ocp.exact_cav_states is True
     method = create_method("1+n", Params(), {"exact_cav_states": False})
@@ -106,6 +116,10 @@ def test_exact_cav_states_reaches_the_coordinator():
     ("n_intervals", 1, "an integer >= 2 or null"),
     ("n_intervals", 2.7, "an integer >= 2 or null"),
     ("n_intervals", "abc", "an integer >= 2 or null"),
+    ("short_platoon_intervals", 1, "an integer >= 2 or null"),
+    ("short_platoon_intervals", True, "an integer >= 2 or null"),
+    ("short_platoon_max_guided", -1, "an integer >= 0,"),
+    ("short_platoon_max_guided", None, "an integer >= 0,"),
     ("ahead_gap_time_s", -5, "a number >= 0 or null"),
     ("ahead_gap_time_s", "long", "a number >= 0 or null"),
     ("max_guided", True, "an integer >= 0,"),

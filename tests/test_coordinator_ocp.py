@@ -264,3 +264,23 @@ def test_interp_scalar_is_numpy_interp_bit_for_bit():
                              t0 + np.round(rng.uniform(-1.0, 70.0, 20), 1)])
         got = [interp_scalar(float(x), xp.tolist(), fp.tolist()) for x in xs]
         np.testing.assert_array_equal(got, np.interp(xs, xp, fp))
+
+
+def test_short_platoon_intervals_apply_by_structure():
+    """short_platoon_intervals: N for platoons of at most short_platoon_max_guided guided vehicles,
+    the default N for larger ones; real solves, one solver per structure as before."""
+    from cloud_coordinator import CoordinatorError
+    opts = CoordinatorOptions(time_budget_s=60.0, solver=SolverOptions(max_wall_time_s=60.0),
+                              short_platoon_intervals=25, short_platoon_max_guided=1)
+    c = Coordinator(PRM, "1+n+1", opts)
+    short, longer = c.plan(instance(1), SIGNAL, 0.0), c.plan(instance(2), SIGNAL, 0.0)
+    assert not short.fallback and not longer.fallback
+    assert len(short.t_grid) == 26 and len(longer.t_grid) == 51
+    assert short.t_f == pytest.approx(25.0, abs=1e-6) and longer.t_f == pytest.approx(25.0, abs=1e-6)
+    assert -short.lead_position[-1] == pytest.approx(0.0, abs=1e-3)
+    again = c.plan(instance(1, seed=2), SIGNAL, 0.0)
+    assert again.diagnostics.build_time_s == 0.0 and len(again.t_grid) == 26
+    for bad in ({"short_platoon_intervals": 1}, {"short_platoon_intervals": True},
+                {"short_platoon_max_guided": -1}):
+        with pytest.raises(CoordinatorError, match=next(iter(bad))):
+            CoordinatorOptions(**bad)

@@ -101,6 +101,8 @@ class PlatoonMethod(Method):
                                        CoordinatorOptions(ocp=ocp, solver=SolverOptions(
                                            max_wall_time_s=budget, **({} if mi is None else {"max_iter": mi})),
                                                           time_budget_s=budget, max_cached_solvers=mcs,
+                                                          short_platoon_intervals=opts["short_platoon_intervals"],
+                                                          short_platoon_max_guided=int(opts["short_platoon_max_guided"]),
                                                           one_plus_n_uses_plant_p=opts["predict_with_plant_p"]))
         self.max_gap_m = (float(params.h_c_m) + GUIDANCE_MARGIN_M if opts["max_gap_m"] is None
                           else float(opts["max_gap_m"]))
