@@ -104,6 +104,11 @@ def test_short_platoon_intervals_reach_the_coordinator():
     from cloud_coordinator.dynamics import PlatoonModel
     assert c.ocp_options_for(PlatoonModel(3, True, Params())).n_intervals == 20
     assert c.ocp_options_for(PlatoonModel(4, True, Params())).n_intervals == 40
+    default = create_method("1+n+1", Params(), {}).coordinator
+    assert default.ocp_options_for(PlatoonModel(1, True, Params())).n_intervals == 25
+    assert default.ocp_options_for(PlatoonModel(2, True, Params())).n_intervals == 50
+    off = create_method("1+n", Params(), {"short_platoon_intervals": None}).coordinator
+    assert off.ocp_options_for(PlatoonModel(0, False, Params())).n_intervals == 50
 
 
 def test_exact_cav_states_reaches_the_coordinator():

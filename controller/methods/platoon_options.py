@@ -40,7 +40,7 @@ PLATOON_DEFAULTS: dict[str, Any] = {
     "max_cached_solvers": None,
     "time_budget_s": None,
     "n_intervals": None,
-    "short_platoon_intervals": None,
+    "short_platoon_intervals": 25,
     "short_platoon_max_guided": 1,
     "cost_scale": None,
     "retry_period_s": 2.0,
