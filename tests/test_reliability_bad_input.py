@@ -218,6 +218,9 @@ def test_fault_settings_are_checked(faults, word):
     ({"method": "1+n", "method_options": {"record_problems": "yes"}}, [],
      ["cfg.json", "record_problems", "true or false"]),
     ({"method": "1+n+1", "method_options": {"horizon": 3}}, [], ["cfg.json", "unknown option 'horizon'"]),
+    # the bundled scenario brings its zones: a CZ length asked for would be silently ignored
+    ({"cz_length_m": 500}, [], ["intersection.zones.json", "'cz_length_m'", "300 m", "no effect"]),
+    ({"oz_length_m": 300}, [], ["intersection.zones.json", "'oz_length_m'", "500 m", "no effect"]),
 ])
 def test_cli_refuses_bad_options(tmp_path, capsys, good, config, extra, words):
     cfg = tmp_path / "cfg.json"

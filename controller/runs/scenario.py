@@ -11,6 +11,8 @@ naming the file and the field.
 
 from __future__ import annotations
 
+import dataclasses
+
 import logging
 import shutil
 import xml.etree.ElementTree as ET
@@ -165,6 +167,7 @@ def _scenario_files(config: RunConfig) -> _ScenarioFiles:
             if candidate.is_file():
                 lay = ZoneLayout.from_json(candidate)
                 if config.tls_id is None or lay.tls_id == config.tls_id:
+                    _check_zone_lengths_apply(config, lay, candidate)
                     return _ScenarioFiles(cfg, net, frozenset(edges), tuple(additionals), lay,
                                           candidate, lay.tls_id)
     if config.tls_id is not None:
@@ -177,6 +180,20 @@ def _scenario_files(config: RunConfig) -> _ScenarioFiles:
         raise InputError(f"{net}: the network has {len(tls_ids)} traffic lights "
                          f"({', '.join(tls_ids)}); choose one with --tls (field 'tls')")
     return _ScenarioFiles(cfg, net, frozenset(edges), tuple(additionals), None, None, tls)
+
+
+def _check_zone_lengths_apply(config: RunConfig, layout: ZoneLayout, zones_json: Path) -> None:
+    """Zone lengths asked for in the run options only shape zones the runner derives; a scenario that
+    brings its own zones file keeps its zones. Asked-for lengths that differ from the file's would
+    be silently ignored, so they are refused, naming the field and the way to get them."""
+    defaults = {f.name: f.default for f in dataclasses.fields(RunConfig)}
+    for name in ("cz_length_m", "oz_length_m"):
+        asked, has = float(getattr(config, name)), float(getattr(layout, name))
+        if asked != float(defaults[name]) and abs(asked - has) > 1e-6:
+            raise InputError(f"{zones_json}: the scenario's zones file fixes {name} at {has:g} m, so "
+                             f"{name} = {asked:g} (field {name!r}) would have no effect; build the "
+                             f"scenario with those zones (mixed-platoon build scenario --cz-length/"
+                             f"--oz-length, or build zones for your net) or leave the field out")
 
 
 def check_scenario(config: RunConfig) -> None:
