@@ -38,7 +38,8 @@ from controller.snapshot import FUEL_EXIT_DISTANCE_M, Snapshot, SnapshotReader, 
 __all__ = ["ControllerListener", "SUMO_DEFAULT_LANE_CHANGE_MODE", "STEP_PHASES"]
 
 #: phases of one controller step timed in :attr:`ControllerListener.step_profile_s`
-STEP_PHASES = ("sumo", "subscription_results", "snapshot", "actuator_bind", "recorder", "lane_lock", "blov", "method", "faults")
+STEP_PHASES = ("sumo", "subscription_results", "snapshot", "actuator_bind", "recorder", "lane_lock", "blov",
+               "method", "faults")
 
 #: SUMO's default laneChangeMode
 SUMO_DEFAULT_LANE_CHANGE_MODE = 1621

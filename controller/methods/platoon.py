@@ -97,13 +97,12 @@ class PlatoonMethod(Method):
         # no budget: no wall-clock limit, so that the same seed and inputs give the same results on
         # any machine under any load (a solve is bounded by max_iter instead)
         budget = NO_TIME_BUDGET_S if opts["time_budget_s"] is None else float(opts["time_budget_s"])
-        self.coordinator = Coordinator(params, self.coordinator_method,
-                                       CoordinatorOptions(ocp=ocp, solver=SolverOptions(
-                                           max_wall_time_s=budget, **({} if mi is None else {"max_iter": mi})),
-                                                          time_budget_s=budget, max_cached_solvers=mcs,
-                                                          short_platoon_intervals=opts["short_platoon_intervals"],
-                                                          short_platoon_max_guided=int(opts["short_platoon_max_guided"]),
-                                                          one_plus_n_uses_plant_p=opts["predict_with_plant_p"]))
+        solver = SolverOptions(max_wall_time_s=budget, **({} if mi is None else {"max_iter": mi}))
+        self.coordinator = Coordinator(params, self.coordinator_method, CoordinatorOptions(
+            ocp=ocp, solver=solver, time_budget_s=budget, max_cached_solvers=mcs,
+            short_platoon_intervals=opts["short_platoon_intervals"],
+            short_platoon_max_guided=int(opts["short_platoon_max_guided"]),
+            one_plus_n_uses_plant_p=opts["predict_with_plant_p"]))
         self.max_gap_m = (float(params.h_c_m) + GUIDANCE_MARGIN_M if opts["max_gap_m"] is None
                           else float(opts["max_gap_m"]))
         """Guidance range [m]: a vehicle farther than this behind its leader is not guided."""

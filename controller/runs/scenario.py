@@ -11,12 +11,10 @@ naming the file and the field.
 
 from __future__ import annotations
 
-import dataclasses
-
 import logging
 import shutil
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -186,7 +184,7 @@ def _check_zone_lengths_apply(config: RunConfig, layout: ZoneLayout, zones_json:
     """Zone lengths asked for in the run options only shape zones the runner derives; a scenario that
     brings its own zones file keeps its zones. Asked-for lengths that differ from the file's would
     be silently ignored, so they are refused, naming the field and the way to get them."""
-    defaults = {f.name: f.default for f in dataclasses.fields(RunConfig)}
+    defaults = {f.name: f.default for f in fields(RunConfig)}
     for name in ("cz_length_m", "oz_length_m"):
         asked, has = float(getattr(config, name)), float(getattr(layout, name))
         if asked != float(defaults[name]) and abs(asked - has) > 1e-6:
