@@ -19,7 +19,7 @@ from typing import Mapping
 import numpy as np
 
 from .ahead import AheadTrajectory
-from .dynamics import PlatoonModel
+from .dynamics import FUEL_MODELS, PlatoonModel
 from .models import terminal_velocity
 from .feedback import follow_accel, trailing_reference_headway
 from .interrupts import raise_if_interrupted
@@ -89,6 +89,10 @@ class CoordinatorOptions:
     guided vehicles at N = 25 burned 6.7 % more fuel over the paper's phase sweep."""
     short_platoon_max_guided: int = 1
     """Largest number of guided vehicles that ``short_platoon_intervals`` applies to."""
+    fuel_model: str = "akcelik"
+    """Fuel rate of the plans' cost (:attr:`dynamics.PlatoonModel.fuel_model`): "akcelik", eq.
+    11-12 as in the paper, or "hbefa4", SUMO's own HBEFA4 rate of its default car fitted
+    (:class:`models.Hbefa4FuelFit`), which cuts the fuel while coasting."""
     max_cached_solvers: int | None = None
     """Most platoon structures whose built solvers are kept (the least recently used is dropped
     first and rebuilt when needed again); None keeps all. Each costs memory (a cold and a warm
@@ -110,6 +114,9 @@ class CoordinatorOptions:
         if isinstance(g, bool) or not isinstance(g, int) or g < 0:
             raise CoordinatorError(f"CoordinatorOptions.short_platoon_max_guided: must be an integer "
                                    f">= 0, got {g!r}")
+        if self.fuel_model not in FUEL_MODELS:
+            raise CoordinatorError(f"CoordinatorOptions.fuel_model: expected one of {FUEL_MODELS}, "
+                                   f"got {self.fuel_model!r}")
         m = self.max_cached_solvers
         if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 1):
             raise CoordinatorError(f"CoordinatorOptions.max_cached_solvers: must be an integer >= 1 "
@@ -277,9 +284,10 @@ class Coordinator:
 
     def model_for(self, snapshot: PlatoonSnapshot) -> PlatoonModel:
         """The prediction model this coordinator uses for a snapshot."""
+        fuel = self.options.fuel_model
         if self.method == "1+n":
-            return PlatoonModel(snapshot.n, False, self.prediction_params)
-        return PlatoonModel(snapshot.n, snapshot.trailing is not None, self.params)
+            return PlatoonModel(snapshot.n, False, self.prediction_params, fuel)
+        return PlatoonModel(snapshot.n, snapshot.trailing is not None, self.params, fuel)
 
     def _key(self, model: PlatoonModel) -> tuple:
         return (self.method, model.n_guided, model.has_trailing)
@@ -321,7 +329,8 @@ class Coordinator:
         """Build the solvers for these platoon sizes ahead of time (optional)."""
         for n in n_values:
             has_t = with_trailing and self.method == "1+n+1"
-            self.solver_for(PlatoonModel(int(n), has_t, self.prediction_params))
+            self.solver_for(PlatoonModel(int(n), has_t, self.prediction_params,
+                                         self.options.fuel_model))
 
     @staticmethod
     def _members(snapshot: PlatoonSnapshot, model: PlatoonModel):

@@ -25,8 +25,15 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from .models import akcelik_fuel_rate, ov_backward, ov_backward_free, ov_forward
+from .models import HBEFA4_PC_PETROL_EURO4, akcelik_fuel_rate, hbefa4_fuel_rate, ov_backward, ov_backward_free, ov_forward
 from .params import Params
+
+
+FUEL_MODELS = ("akcelik", "hbefa4")
+"""Fuel rates the OCP's cost can use (:attr:`PlatoonModel.fuel_model`)."""
+
+#: width [m/s^2] of the smoothed HBEFA4 cut-off when smoothing is asked for without a width
+HBEFA4_DEFAULT_GATE_WIDTH_MPS2 = 0.05
 
 
 def rk4_step(f, y, h):
@@ -61,13 +68,20 @@ class PlatoonModel:
         n_guided: number of guided vehicles n (>= 0).
         has_trailing: whether a controlled trailing CAV closes the platoon.
         params: model parameters; ``params.p`` is the BLOV factor used for prediction.
+        fuel_model: the fuel rate L of the cost (eq. 10): "akcelik" (eq. 11-12, the paper's) or
+            "hbefa4" (:func:`models.hbefa4_fuel_rate`, the fuel SUMO reports for its default car;
+            not in the paper).
     """
 
     n_guided: int
     has_trailing: bool
     params: Params
+    fuel_model: str = "akcelik"
 
     def __post_init__(self) -> None:
+        if self.fuel_model not in FUEL_MODELS:
+            raise ValueError(f"PlatoonModel.fuel_model: expected one of {FUEL_MODELS}, got "
+                             f"{self.fuel_model!r}")
         if not isinstance(self.n_guided, (int, np.integer)) or self.n_guided < 0:
             raise ValueError(f"PlatoonModel.n_guided: must be an integer >= 0, got {self.n_guided!r}")
 
@@ -113,11 +127,18 @@ class PlatoonModel:
 
     def fuel_rate(self, state, control, smooth_eps: float | None,
                   smooth_eps_accel: float | None = None):
-        """Platoon fuel rate L of eq. 10 [mL/s] (smoothed when ``smooth_eps`` [kW] is given;
-        ``smooth_eps_accel`` [m/s^2] for the a > 0 switch)."""
+        """Platoon fuel rate L of eq. 10 [mL/s] by :attr:`fuel_model` (smoothed when
+        ``smooth_eps`` [kW] is given; ``smooth_eps_accel`` [m/s^2] for the acceleration switch:
+        Akcelik's a > 0, HBEFA4's fuel cut-off)."""
         m = self.n_vehicles
         acc = self.accelerations(state, control)
         total = 0
+        if self.fuel_model == "hbefa4":
+            width = None if smooth_eps is None else (
+                HBEFA4_DEFAULT_GATE_WIDTH_MPS2 if smooth_eps_accel is None else smooth_eps_accel)
+            for i in range(m):
+                total = total + hbefa4_fuel_rate(state[m + i], acc[i], HBEFA4_PC_PETROL_EURO4, width)
+            return total
         for i in range(m):
             total = total + akcelik_fuel_rate(state[m + i], acc[i], self.params, smooth_eps,
                                               smooth_eps_accel)

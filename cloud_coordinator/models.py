@@ -11,6 +11,7 @@ front-bumper difference ``x[i-1] - x[i]`` (vehicle length included), as in eq. 3
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import casadi as ca
@@ -248,6 +249,76 @@ def akcelik_fuel_rate(speed_mps: Any, accel_mps2: Any, params: Params,
     if not _is_symbolic(v, a):
         inertial = np.where(np.asarray(a) > 0, inertial, 0.0) if smooth_eps is None else inertial
     return params.fuel_idle_mlps + params.fuel_beta1_ml_per_kj * p_t + inertial
+
+
+# --- SUMO's HBEFA4 fuel rate, fitted (an alternative OCP cost, not the paper's) ------------
+
+@dataclass(frozen=True)
+class Hbefa4FuelFit:
+    """SUMO's HBEFA4 fuel rate of one emission class on level road, as fitted to SUMO's own
+    ``emissionsMap`` by ``scripts/fit_hbefa_fuel.py`` (which prints these numbers):
+
+    rate [mg/s] = c0 + c1 v + c3 v^3 + a (g0 + g1 v + g2 v^2) while a > a_cut(v), else 0 (the
+    engine's fuel cut-off while coasting), with a_cut(v) = -(k0 + k1 v) [m/s^2].
+
+    The map is linear in the acceleration where it is not cut off (the fit's error there is
+    below 0.01 mg/s); the cut-off line is fitted for v >= 2 m/s. This is the fuel SUMO reports
+    (tripinfo ``fuel_abs``) for vehicles of this class, unlike Akcelik's model (eq. 11-12), which
+    keeps the idle rate while coasting.
+    """
+
+    emission_class: str = "HBEFA4/PC_petrol_Euro-4"
+    c0_mgps: float = 493.1
+    """Rate at standstill [mg/s]."""
+    c1_mg_per_m: float = 5.054
+    """Linear speed term [mg/s per m/s]."""
+    c3_mg_s2_per_m3: float = 0.03887
+    """Cubic speed term [mg/s per (m/s)^3]."""
+    g0_mg_per_m: float = 225.3
+    """Acceleration term at standstill [mg/s per m/s^2]."""
+    g1_mg_per_m2_s: float = 42.96
+    """Acceleration term's speed factor [mg/s per (m/s^2 * m/s)]."""
+    g2_mg_s_per_m3: float = 1.113
+    """Acceleration term's speed^2 factor [mg/s per (m/s^2 * (m/s)^2)]."""
+    cut_k0_mps2: float = 0.1034
+    """Fuel cut-off below a = -(k0 + k1 v): k0 [m/s^2]."""
+    cut_k1_per_s: float = 0.01323
+    """Fuel cut-off: k1 [1/s]."""
+    fuel_density_g_per_l: float = 745.0
+    """Gasoline density [g/L] that turns SUMO's fuel mass into the OCP's mL."""
+
+    def __post_init__(self) -> None:
+        if self.fuel_density_g_per_l <= 0 or not np.isfinite(self.fuel_density_g_per_l):
+            raise ValueError(f"Hbefa4FuelFit.fuel_density_g_per_l: must be finite and > 0, got "
+                             f"{self.fuel_density_g_per_l!r}")
+
+
+HBEFA4_PC_PETROL_EURO4 = Hbefa4FuelFit()
+"""SUMO 1.28's default passenger car (``DEFAULT_VEHTYPE``), the class of every bundled vType."""
+
+
+def hbefa4_fuel_rate_mgps(speed_mps: Any, accel_mps2: Any, fit: Hbefa4FuelFit = HBEFA4_PC_PETROL_EURO4,
+                          gate_width_mps2: float | None = None) -> Any:
+    """Fuel rate [mg/s] of :class:`Hbefa4FuelFit`; numpy or CasADi.
+
+    Without ``gate_width_mps2`` the cut-off is the exact step (as SUMO); with it the step becomes
+    0.5 (1 + tanh((a - a_cut) / width)), smooth for the optimiser.
+    """
+    v, a = speed_mps, accel_mps2
+    on = (fit.c0_mgps + fit.c1_mg_per_m * v + fit.c3_mg_s2_per_m3 * v * v * v
+          + a * (fit.g0_mg_per_m + fit.g1_mg_per_m2_s * v + fit.g2_mg_s_per_m3 * v * v))
+    margin = a + fit.cut_k0_mps2 + fit.cut_k1_per_s * v
+    if gate_width_mps2 is not None:
+        return on * 0.5 * (1.0 + _tanh(margin / gate_width_mps2))
+    if _is_symbolic(v, a):
+        return ca.if_else(margin > 0, on, 0.0)
+    return np.where(np.asarray(margin) > 0, on, 0.0)
+
+
+def hbefa4_fuel_rate(speed_mps: Any, accel_mps2: Any, fit: Hbefa4FuelFit = HBEFA4_PC_PETROL_EURO4,
+                     gate_width_mps2: float | None = None) -> Any:
+    """:func:`hbefa4_fuel_rate_mgps` in mL/s (the unit of the OCP's fuel term)."""
+    return hbefa4_fuel_rate_mgps(speed_mps, accel_mps2, fit, gate_width_mps2) / fit.fuel_density_g_per_l
 
 
 def akcelik_fuel_ml(speed_mps: np.ndarray, accel_mps2: np.ndarray, dt_s: float,
