@@ -315,6 +315,19 @@ def hbefa4_fuel_rate_mgps(speed_mps: Any, accel_mps2: Any, fit: Hbefa4FuelFit = 
     return np.where(np.asarray(margin) > 0, on, 0.0)
 
 
+#: how far past the fitted cut-off line [m/s^2] :func:`coasting_decel_mps2` decelerates, so that
+#: SUMO's own map (the fit's cut-off line is within 0.01 m/s^2 of it above 2 m/s) cuts the fuel too
+COASTING_MARGIN_MPS2 = 0.02
+
+
+def coasting_decel_mps2(speed_mps: float, fit: Hbefa4FuelFit = HBEFA4_PC_PETROL_EURO4,
+                        margin_mps2: float = COASTING_MARGIN_MPS2) -> float:
+    """The gentlest deceleration [m/s^2, > 0] at ``speed_mps`` under which :class:`Hbefa4FuelFit`
+    cuts the fuel: ``k0 + k1 v + margin`` (0.31 m/s^2 at 14 m/s, 0.23 at 8): coasting, the way an
+    eco-driver lifts off the throttle early instead of braking later."""
+    return fit.cut_k0_mps2 + fit.cut_k1_per_s * max(0.0, float(speed_mps)) + margin_mps2
+
+
 def hbefa4_fuel_rate(speed_mps: Any, accel_mps2: Any, fit: Hbefa4FuelFit = HBEFA4_PC_PETROL_EURO4,
                      gate_width_mps2: float | None = None) -> Any:
     """:func:`hbefa4_fuel_rate_mgps` in mL/s (the unit of the OCP's fuel term)."""

@@ -58,3 +58,34 @@ def test_the_advised_speed_reaches_the_line_at_the_crossing_time():
     assert advised_approach_speed(600.0, 10.0, 10.0, 15.0, 5.0) is None   # late already
     assert advised_approach_speed(0.0, 0.0, 10.0, 15.0, 5.0) is None
     assert not math.isnan(advised_approach_speed(1e4, 0.0, 1e4, 15.0, 0.5))
+
+
+def test_an_advised_cav_slows_at_the_advice_deceleration():
+    """``oz_advice_decel_mps2``: the command steps down by decel * dt per step towards the advice;
+    "coast" (None here) decelerates just past the fitted HBEFA4 fuel cut-off, at every speed."""
+    from types import SimpleNamespace
+
+    from cloud_coordinator import Params
+    from cloud_coordinator.models import coasting_decel_mps2, hbefa4_fuel_rate
+    from controller.methods.approach_advice import ADVICE_DECEL_MPS2, ApproachAdvisor
+    from controller.snapshot import CAV, OZ
+
+    cav = SimpleNamespace(id="c", kind=CAV, zone=OZ, speed_mps=14.0, dist_to_stop_m=700.0,
+                          approach="north")
+    snap = SimpleNamespace(time_s=10.0, step_length_s=0.1, vehicles={"c": cav},
+                           approach_vehicles=lambda approach: [cav])
+    info = SimpleNamespace(windows=((80.0, 110.0), (150.0, 180.0)))   # red until 80 s
+    sent = {}
+    actuator = SimpleNamespace(command_speed=lambda vid, speed, source: sent.__setitem__(vid, speed),
+                               release=lambda vid: None)
+    for decel, expected in ((ADVICE_DECEL_MPS2, 1.5), (0.3, 0.3), (None, coasting_decel_mps2(14.0))):
+        advisor = ApproachAdvisor(Params(), 1.87, 13.0, 5.0, -0.98, 0.5, failsafes=False,
+                                  decel_mps2=decel)
+        advisor.step(snap, lambda vid: info, actuator, busy=())
+        assert sent["c"] == pytest.approx(14.0 - expected * 0.1)
+        assert advisor.advised["c"][0] == pytest.approx(700.0 / 70.0)   # reaches the line at 80 s
+
+    for v in (3.0, 8.0, 14.0, 20.0):
+        d = coasting_decel_mps2(v)
+        assert hbefa4_fuel_rate(v, -d) == 0.0 and hbefa4_fuel_rate(v, -d + 0.03) > 0.0
+    assert 0.25 < coasting_decel_mps2(14.0) < 0.35

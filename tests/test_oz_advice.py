@@ -73,6 +73,8 @@ def test_advised_cavs_stop_less_and_nothing_unsafe_is_added(tmp_path):
 
 @pytest.mark.parametrize("key, value", [("oz_advice", "yes"), ("oz_advice_min_speed_mps", 0.0),
                                         ("oz_advice_min_speed_mps", float("nan")),
+                                        ("oz_advice_decel_mps2", 0.0), ("oz_advice_decel_mps2", "glide"),
+                                        ("oz_advice_decel_mps2", True), ("fuel_model", "hbefa3"),
                                         ("ahead_keeps_speed", 1), ("unguided_terminal_speed", "fast")])
 def test_bad_advice_options_are_refused_naming_the_option(key, value):
     with pytest.raises(ConfigError, match=key):

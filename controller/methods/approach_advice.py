@@ -15,6 +15,7 @@ import math
 from typing import TYPE_CHECKING, Any, Callable, Container
 
 from cloud_coordinator.approach import advised_approach_speed, queue_crossing_times
+from cloud_coordinator.models import coasting_decel_mps2
 from cloud_coordinator.params import Params
 
 from controller.methods.failsafes import FAILSAFES, apply_failsafes
@@ -38,8 +39,9 @@ ADVICE_PERIOD_S = 1.0
 #: a CAV is advised only when a red (not just the vehicles ahead) delays its crossing this much [s]
 RED_WAIT_MIN_S = 1.0
 
-#: deceleration [m/s^2] with which an advised CAV slows to its advice: a comfortable one, so that
-#: the vehicles behind follow it down without braking hard
+#: default deceleration [m/s^2] with which an advised CAV slows to its advice (method option
+#: ``oz_advice_decel_mps2``): a comfortable one, so that the vehicles behind follow it down without
+#: braking hard
 ADVICE_DECEL_MPS2 = 1.5
 
 
@@ -48,13 +50,16 @@ class ApproachAdvisor:
 
     ``headway_s``: how far apart (d*/v*) a queue's vehicles cross; ``hdv_free_speed_mps``: the
     speed an uncommanded vehicle approaches at (BLOV's free speed); ``end_margin_s``: how far into
-    the yellow a vehicle may still cross (negative) or how early before the red it must.
+    the yellow a vehicle may still cross (negative) or how early before the red it must;
+    ``decel_mps2``: how fast an advised CAV slows to its advice [m/s^2], or None to coast
+    (:func:`cloud_coordinator.models.coasting_decel_mps2` at its current speed).
     """
 
     def __init__(self, params: Params, headway_s: float, hdv_free_speed_mps: float,
                  min_speed_mps: float, end_margin_s: float, failsafe_margin_m: float,
-                 failsafes: bool = True) -> None:
+                 failsafes: bool = True, decel_mps2: float | None = ADVICE_DECEL_MPS2) -> None:
         self.params = params
+        self.decel_mps2 = None if decel_mps2 is None else float(decel_mps2)
         self.headway_s = float(headway_s)
         self.hdv_free_speed_mps = float(hdv_free_speed_mps)
         self.min_speed_mps = float(min_speed_mps)
@@ -96,7 +101,8 @@ class ApproachAdvisor:
         dt = snap.step_length_s
         for vid, (speed, _next) in self.advised.items():
             v = snap.vehicles[vid]
-            cmd = min(max(speed, v.speed_mps - ADVICE_DECEL_MPS2 * dt),
+            decel = coasting_decel_mps2(v.speed_mps) if self.decel_mps2 is None else self.decel_mps2
+            cmd = min(max(speed, v.speed_mps - decel * dt),
                       v.speed_mps + float(self.params.a_max_mps2) * dt)
             if self.failsafes:
                 cmd, name = apply_failsafes(cmd, v, snap, self.params, self.failsafe_margin_m)

@@ -102,7 +102,7 @@ class PlatoonMethod(Method):
             ocp=ocp, solver=solver, time_budget_s=budget, max_cached_solvers=mcs,
             short_platoon_intervals=opts["short_platoon_intervals"],
             short_platoon_max_guided=int(opts["short_platoon_max_guided"]),
-            one_plus_n_uses_plant_p=opts["predict_with_plant_p"]))
+            one_plus_n_uses_plant_p=opts["predict_with_plant_p"], fuel_model=opts["fuel_model"]))
         self.max_gap_m = (float(params.h_c_m) + GUIDANCE_MARGIN_M if opts["max_gap_m"] is None
                           else float(opts["max_gap_m"]))
         """Guidance range [m]: a vehicle farther than this behind its leader is not guided."""
@@ -159,7 +159,9 @@ class PlatoonMethod(Method):
         """CAVs of a platoon whose re-plan fell back: handed back to SUMO at the next commands."""
         self.advisor = (ApproachAdvisor(params, self.headway_time_s, self.guided_free_speed,
                                         float(opts["oz_advice_min_speed_mps"]), -self.yellow_pass_s,
-                                        float(opts["failsafe_margin_m"]), bool(opts["failsafes"]))
+                                        float(opts["failsafe_margin_m"]), bool(opts["failsafes"]),
+                                        None if opts["oz_advice_decel_mps2"] == "coast"
+                                        else float(opts["oz_advice_decel_mps2"]))
                         if opts["oz_advice"] else None)
         """OZ approach advice (option ``oz_advice``), None when off."""
         self.storage: StorageGuard | None = None

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping
 
+from cloud_coordinator.dynamics import FUEL_MODELS
 from controller.errors import ConfigError
 from controller.methods.short_approaches import LONE_CAV_PLANS
 
@@ -67,8 +68,10 @@ PLATOON_DEFAULTS: dict[str, Any] = {
     "plan_latency_scale": 1.0,
     "oz_advice": False,
     "oz_advice_min_speed_mps": 5.0,
+    "oz_advice_decel_mps2": 1.5,
     "storage_guard": True,
     "lone_cav_plans": "with_oz",
+    "fuel_model": "akcelik",
 }
 
 
@@ -135,6 +138,14 @@ def check_platoon_options(method: str, opts: Mapping[str, Any]) -> None:
         if not ok:
             raise ConfigError(f"method {method!r}: option {key!r} must be {want}"
                               f"{' or null' if nullable else ''}, got {val!r}")
+    decel = opts["oz_advice_decel_mps2"]
+    if not (decel == "coast" or (isinstance(decel, (int, float)) and not isinstance(decel, bool)
+                                 and math.isfinite(decel) and decel > 0)):
+        raise ConfigError(f"method {method!r}: option 'oz_advice_decel_mps2' must be a number > 0 "
+                          f"or \"coast\", got {decel!r}")
+    if opts["fuel_model"] not in FUEL_MODELS:
+        raise ConfigError(f"method {method!r}: option 'fuel_model' must be "
+                          + " or ".join(repr(c) for c in FUEL_MODELS) + f", got {opts['fuel_model']!r}")
     if opts["unguided_terminal_speed"] not in UNGUIDED_TERMINAL_SPEEDS:
         raise ConfigError(f"method {method!r}: option 'unguided_terminal_speed' must be "
                           + " or ".join(repr(c) for c in UNGUIDED_TERMINAL_SPEEDS)
