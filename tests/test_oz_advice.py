@@ -44,12 +44,12 @@ def _cav_stops_per_trip(folder: Path) -> float:
 
 @pytest.mark.sumo
 def test_advised_cavs_stop_less_and_nothing_unsafe_is_added(tmp_path):
-    plain = _run(tmp_path, "plain", {})
-    advised = _run(tmp_path, "advised", {"oz_advice": True})
+    plain = _run(tmp_path, "plain", {"oz_advice": False})
+    advised = _run(tmp_path, "advised", {})                  # the default: advice, coasting
     m = json.loads((advised / "metrics.json").read_text())
     mm = m["method_metrics"]
     assert mm["oz_advice"] is True and mm["oz_advised_vehicles"] > 20
-    assert mm["oz_advice_commands"] > 0
+    assert mm["oz_advice_commands"] > 0 and mm["oz_advice_decel_mps2"] == "coast"
     assert json.loads((plain / "metrics.json").read_text())["method_metrics"]["oz_advice"] is False
     for folder in (plain, advised):
         stats = ET.parse(str(folder / "statistics.xml")).getroot()

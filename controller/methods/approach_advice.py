@@ -133,4 +133,5 @@ class ApproachAdvisor:
 
     def metrics(self) -> dict[str, Any]:
         return {"oz_advised_vehicles": len(self.vehicles_advised), "oz_advice_commands": self.commands,
+                "oz_advice_decel_mps2": "coast" if self.decel_mps2 is None else self.decel_mps2,
                 "oz_advice_failsafes": dict(self.failsafe_counts)}

@@ -84,8 +84,8 @@ def write_markdown(root: Path, final: Path, sizes: ExperimentSizes, an: Analysis
     add(f"- The same demand file (same seed) is run by every row, so initial platoons are identical. The whole "
         f"generated platoon is one controlled platoon "
         f"(`method_options = {{min_guided: size-2, max_guided: size-2, max_gap_m: 100, time_budget_s: "
-        f"{sizes.time_budget_s:g}}}`). The large time budget makes results independent of machine load "
-        f"(same seeds give the same numbers).")
+        f"{sizes.time_budget_s:g}, oz_advice: false}}`: the paper controls CAVs in the CZ only). The large "
+        f"time budget makes results independent of machine load (same seeds give the same numbers).")
     add(f"- Sizes: Tables 2-3 / Figs 5, 7: platoon size {sizes.size} (lead + {sizes.size - 2} + trailing), "
         f"{sizes.cycles} platoon(s) per run, seeds {list(sizes.seeds)}.")
     if "fig6" in sizes.parts:

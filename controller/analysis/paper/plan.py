@@ -247,9 +247,10 @@ def _method_options(method: str, size: int, budget: float, extra: Mapping[str, A
     if method == "none":
         return {}
     # the whole generated platoon is one platoon, as in the paper: its headways start at
-    # 19-25 m but may open past the default guidance range (30 m) before it is formed
+    # 19-25 m but may open past the default guidance range (30 m) before it is formed; the paper
+    # controls CAVs in the CZ only, so no advice in the OZ (the platoons start in it)
     return {"min_guided": size - 2, "max_guided": max(size - 2, 1), "max_gap_m": PAPER_MAX_GAP_M,
-            "time_budget_s": float(budget), **dict(extra or {})}
+            "time_budget_s": float(budget), "oz_advice": False, **dict(extra or {})}
 
 
 def _cost(method: str, size: int, cycles: int) -> float:
