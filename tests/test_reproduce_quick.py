@@ -27,7 +27,8 @@ METHODS = ("none", "1+n", "1+n+1")
 #: the ablation rows and the folder their runs are in (runs/<group>/<folder>/)
 ABLATIONS = {"1+n (plant p)": ("1+n", "1+n_plant_p", {"predict_with_plant_p": True}),
              "1+n+1 (lead timing)": ("1+n+1", "1+n+1_lead_timing", {"platoon_timing": "lead"}),
-             "1+n+1 (w_gap 0)": ("1+n+1", "1+n+1_w_gap_0", {})}
+             "1+n+1 (w_gap 0)": ("1+n+1", "1+n+1_w_gap_0", {}),
+             "1+n+1 (tool defaults)": ("1+n+1", "1+n+1_tool_defaults", {"oz_advice": True})}
 ROWS = METHODS + tuple(ABLATIONS)
 PLATOON = re.compile(r"^p\d+_N_\d+$")
 
@@ -138,8 +139,11 @@ def test_ablation_and_fair_runs_are_what_they_say(quick_out):
                 if row in ("1+n", "1+n+1"):
                     assert cfg["method_options"].get("predict_with_plant_p", False) is False
                     assert cfg["method_options"].get("platoon_timing", "whole") == "whole"
-                # the paper's Table 1 omega_3 in every row but the one without the term
-                assert cfg["params"]["w_gap"] == (0.0 if row == "1+n+1 (w_gap 0)" else 1e2), row
+                if row != "none" and row not in ("1+n+1 (tool defaults)",):
+                    assert cfg["method_options"]["oz_advice"] is False, row    # the paper's controller
+                # the paper's Table 1 omega_3 in every row but the ones without the term
+                assert cfg["params"]["w_gap"] == (0.0 if row in ("1+n+1 (w_gap 0)", "1+n+1 (tool defaults)")
+                                                  else 1e2), row
                 n_runs += 1
     assert data["fair"]["all_on"] is True and data["fair"]["field"] == "blov_uncommanded_cavs"
     assert data["fair"]["on_in_runs"] == data["fair"]["runs"] >= n_runs

@@ -80,7 +80,8 @@ def write_markdown(root: Path, final: Path, sizes: ExperimentSizes, an: Analysis
           "plant's p instead of p = 1 (wrong model vs. missing trailing CAV); `1+n+1 (lead timing)` chooses the "
           "green window from the lead's arrival alone, the paper's (and the earlier) timing, against the "
           "whole-platoon timing of `1+n+1`; `1+n+1 (w_gap 0)` drops eq. 9's terminal gap term (omega_3, "
-          "Table 1: 1e2; every other row has it), the tool's default outside this study.")
+          "Table 1: 1e2; every other row has it), the tool's default outside this study; `1+n+1 (tool "
+          "defaults)` adds the coasting approach advice in the OZ (`oz_advice`, not in the paper).")
     add(f"- The same demand file (same seed) is run by every row, so initial platoons are identical. The whole "
         f"generated platoon is one controlled platoon "
         f"(`method_options = {{min_guided: size-2, max_guided: size-2, max_gap_m: 100, time_budget_s: "

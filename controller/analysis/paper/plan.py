@@ -55,6 +55,7 @@ ABLATIONS: tuple[Variant, ...] = (
     Variant("1+n (plant p)", "1+n", {"predict_with_plant_p": True}),
     Variant("1+n+1 (lead timing)", "1+n+1", {"platoon_timing": "lead"}),
     Variant("1+n+1 (w_gap 0)", "1+n+1", {}, {"w_gap": 0.0}),
+    Variant("1+n+1 (tool defaults)", "1+n+1", {"oz_advice": True}, {"w_gap": 0.0}),
 )
 #: every row of Table 2 and of the phase sweep: the paper's three methods, then the ablations
 VARIANTS: tuple[Variant, ...] = tuple(Variant(m, m) for m in METHODS) + ABLATIONS
