@@ -25,7 +25,8 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from .models import HBEFA4_PC_PETROL_EURO4, akcelik_fuel_rate, hbefa4_fuel_rate, ov_backward, ov_backward_free, ov_forward
+from .models import (HBEFA4_PC_PETROL_EURO4, akcelik_fuel_rate, hbefa4_fuel_rate, ov_backward,
+                     ov_backward_free, ov_forward)
 from .params import Params
 
 

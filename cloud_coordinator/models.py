@@ -316,7 +316,8 @@ def hbefa4_fuel_rate_mgps(speed_mps: Any, accel_mps2: Any, fit: Hbefa4FuelFit = 
 
 
 #: how far past the fitted cut-off line [m/s^2] :func:`coasting_decel_mps2` decelerates, so that
-#: SUMO's own map (the fit's cut-off line is within 0.01 m/s^2 of it above 2 m/s) cuts the fuel too
+#: SUMO's own map cuts the fuel too (above 2 m/s its cut-off is at most 0.011 m/s^2 past the fitted
+#: line, on a 0.01 m/s^2 grid)
 COASTING_MARGIN_MPS2 = 0.02
 
 

@@ -13,8 +13,8 @@ import pytest
 
 from cloud_coordinator.coordinator import Coordinator, CoordinatorError, CoordinatorOptions
 from cloud_coordinator.dynamics import PlatoonModel
-from cloud_coordinator.models import (HBEFA4_PC_PETROL_EURO4, Hbefa4FuelFit, hbefa4_fuel_rate,
-                                      hbefa4_fuel_rate_mgps)
+from cloud_coordinator.models import (HBEFA4_PC_PETROL_EURO4, Hbefa4FuelFit, coasting_decel_mps2,
+                                      hbefa4_fuel_rate, hbefa4_fuel_rate_mgps)
 from cloud_coordinator.params import Params
 from cloud_coordinator.platoon import PlanVehicle, PlatoonSnapshot
 from cloud_coordinator.timing import SignalWindow
@@ -41,6 +41,10 @@ def test_the_fit_reproduces_sumos_own_fuel_map_of_the_default_car():
     assert np.mean(err > 1.0) < 0.01                  # cut-off placed right on 99 % of the grid
     assert np.all(sumo[moving & (a < -0.6)] == 0)     # SUMO cuts the fuel while coasting ...
     assert np.all(ours[moving & (a < -0.6)] == 0)     # ... and so does the fit
+    # coasting (the advice's "coast") is past SUMO's own cut-off at every speed from 2 m/s
+    coast = np.array([coasting_decel_mps2(s) for s in v])
+    assert np.all(sumo[moving & (a <= -coast)] == 0)
+    assert np.any(sumo[moving & (a > -coast + 0.05)] > 0)
     # the defaults are what the script fits today (a changed SUMO map fails here)
     coef = fit_mod.fit(table)
     for name, value in coef.items():

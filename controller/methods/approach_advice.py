@@ -39,8 +39,8 @@ ADVICE_PERIOD_S = 1.0
 #: a CAV is advised only when a red (not just the vehicles ahead) delays its crossing this much [s]
 RED_WAIT_MIN_S = 1.0
 
-#: default deceleration [m/s^2] with which an advised CAV slows to its advice (method option
-#: ``oz_advice_decel_mps2``): a comfortable one, so that the vehicles behind follow it down without
+#: the fixed deceleration [m/s^2] an advised CAV slowed at before ``oz_advice_decel_mps2`` became
+#: "coast" (17 December 2026): a comfortable one, so that the vehicles behind follow it down without
 #: braking hard
 ADVICE_DECEL_MPS2 = 1.5
 
