@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -30,8 +31,6 @@ def emissions_map(emission_class: str, v_max: float = 25.0, v_step: float = 0.5,
                   a_min: float = -1.0, a_max: float = 3.0, a_step: float = 0.01) -> np.ndarray:
     """SUMO's fuel map as rows (v [m/s], a [m/s^2], fuel [mg/s]); raises RuntimeError if the
     tool fails (e.g. an unknown emission class)."""
-    import subprocess
-
     from sumo import SUMO_HOME  # eclipse-sumo's bin/ holds emissionsMap
     tool = Path(SUMO_HOME) / "bin" / "emissionsMap"
     with tempfile.TemporaryDirectory() as tmp:

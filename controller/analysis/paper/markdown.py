@@ -6,7 +6,7 @@ import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from cloud_coordinator.models import akcelik_fuel_rate
+from cloud_coordinator.models import HBEFA4_PC_PETROL_EURO4, akcelik_fuel_rate
 from cloud_coordinator.params import Params
 from controller.runs.runner import RunResult
 
@@ -15,8 +15,9 @@ from .plan import CONTROLLED, FAIR_FIELD, METHODS, PAPER_PHASE_S, ExperimentSize
 
 __all__ = ["GASOLINE_G_PER_L", "write_markdown"]
 
-#: gasoline density used only to show SUMO's HBEFA fuel mass as a volume [g/L]
-GASOLINE_G_PER_L = 745.0
+#: gasoline density used only to show SUMO's HBEFA fuel mass as a volume [g/L] (the one the OCP's
+#: HBEFA4 fuel model uses)
+GASOLINE_G_PER_L = HBEFA4_PC_PETROL_EURO4.fuel_density_g_per_l
 
 
 def _fmt(sp: Mapping[str, Any] | None, digits: int = 2) -> str:
