@@ -89,6 +89,13 @@ class CoordinatorOptions:
     guided vehicles at N = 25 burned 6.7 % more fuel over the paper's phase sweep."""
     short_platoon_max_guided: int = 1
     """Largest number of guided vehicles that ``short_platoon_intervals`` applies to."""
+    rescue_intervals: int | None = 25
+    """After a solve that the solver ends without success (e.g. IPOPT's
+    Maximum_Iterations_Exceeded), the platoon is solved once more, cold, with this number N of
+    control intervals before the fallback plan is taken (None: no second solve; none either where
+    the structure's N already is this). The rescue's solver is cached per structure beside the
+    main one. Measured (docs/methods.md, "Rescue solves"): the 12-vehicle platoons of the paper's
+    phase sweep that ran out of iterations at N = 50 converge at N = 25 in 240-270 iterations."""
     fuel_model: str = "akcelik"
     """Fuel rate of the plans' cost (:attr:`dynamics.PlatoonModel.fuel_model`): "akcelik", eq.
     11-12 as in the paper, or "hbefa4", SUMO's own HBEFA4 rate of its default car fitted
@@ -110,6 +117,10 @@ class CoordinatorOptions:
         if k is not None and (isinstance(k, bool) or not isinstance(k, int) or k < 2):
             raise CoordinatorError(f"CoordinatorOptions.short_platoon_intervals: must be an integer >= 2 "
                                    f"or None, got {k!r}")
+        r = self.rescue_intervals
+        if r is not None and (isinstance(r, bool) or not isinstance(r, int) or r < 2):
+            raise CoordinatorError(f"CoordinatorOptions.rescue_intervals: must be an integer >= 2 "
+                                   f"or None, got {r!r}")
         g = self.short_platoon_max_guided
         if isinstance(g, bool) or not isinstance(g, int) or g < 0:
             raise CoordinatorError(f"CoordinatorOptions.short_platoon_max_guided: must be an integer "
@@ -145,6 +156,9 @@ class Diagnostics:
         fuel_smoothing_error_ml: |smoothed - exact| fuel of the planned trajectory [mL]
             (rectangle rule on the nodes).
         fallback_reason: why the fallback plan was returned (None for an optimised plan).
+        rescued_from: for a plan of a rescue solve (:attr:`CoordinatorOptions.rescue_intervals`),
+            the first solve's status and iterations; ``iterations``, ``wall_time_s`` and
+            ``solver_wall_time_s`` then add up both solves. None otherwise.
     """
 
     status: str
@@ -160,6 +174,7 @@ class Diagnostics:
     hard_violations: Mapping[str, float]
     fuel_smoothing_error_ml: float
     fallback_reason: str | None = None
+    rescued_from: str | None = None
 
 
 @dataclass(frozen=True)
@@ -270,6 +285,8 @@ class Coordinator:
         self.options = options or CoordinatorOptions()
         self.v_star, self.d_star = terminal_velocity(self.params)
         self._cache: OrderedDict[tuple, IpoptBackend] = OrderedDict()   # least recently used first
+        self._rescue_cache: OrderedDict[tuple, IpoptBackend] = OrderedDict()
+        """The rescue solvers (``rescue_intervals``), same keys and limit as the main cache."""
         self.solvers_dropped = 0
         """Solvers dropped from the cache (``max_cached_solvers``) so far."""
 
@@ -292,24 +309,30 @@ class Coordinator:
     def _key(self, model: PlatoonModel) -> tuple:
         return (self.method, model.n_guided, model.has_trailing)
 
-    def solver_for(self, model: PlatoonModel) -> tuple[IpoptBackend, float]:
-        """The cached solver of a structure (building it on first use) and the build time [s]."""
+    def solver_for(self, model: PlatoonModel, *, rescue: bool = False) -> tuple[IpoptBackend, float]:
+        """The cached solver of a structure (building it on first use) and the build time [s];
+        ``rescue``: the structure's rescue solver (N = ``rescue_intervals``)."""
         key = self._key(model)
-        if key in self._cache:
-            self._cache.move_to_end(key)
-            return self._cache[key], 0.0
+        cache = self._rescue_cache if rescue else self._cache
+        if key in cache:
+            cache.move_to_end(key)
+            return cache[key], 0.0
         t0 = time.perf_counter()
         solver_opts = self.options.solver
         budget = min(solver_opts.max_wall_time_s, self.options.time_budget_s)
         if budget != solver_opts.max_wall_time_s:
             solver_opts = replace(solver_opts, max_wall_time_s=budget)
-        backend = make_backend(model, self.ocp_options_for(model), solver_opts)
-        self._cache[key] = backend
+        ocp_opts = self.ocp_options_for(model)
+        if rescue:
+            ocp_opts = replace(ocp_opts, n_intervals=int(self.options.rescue_intervals))
+        backend = make_backend(model, ocp_opts, solver_opts)
+        cache[key] = backend
         limit = self.options.max_cached_solvers
-        while limit is not None and len(self._cache) > limit:
-            dropped, _ = self._cache.popitem(last=False)
+        while limit is not None and len(cache) > limit:
+            dropped, _ = cache.popitem(last=False)
             self.solvers_dropped += 1
-            log.debug("dropped the solver of structure %s (max_cached_solvers=%d)", dropped, limit)
+            log.debug("dropped the %ssolver of structure %s (max_cached_solvers=%d)",
+                      "rescue " if rescue else "", dropped, limit)
         return backend, time.perf_counter() - t0
 
     def ocp_options_for(self, model: PlatoonModel) -> OcpOptions:
@@ -402,6 +425,10 @@ class Coordinator:
                                 ahead=ahead_xv)
             # a back-end that built its warm-start instance in this call
             build_time += getattr(backend, "warm_build_time_s", 0.0) - warm_built
+            rescue_n = self.options.rescue_intervals
+            if not res.success and rescue_n is not None and rescue_n != ocp.options.n_intervals:
+                return self._rescue(snapshot, model, res, x_init, horizon, t_now_s, t_f,
+                                    build_time, t_start, ahead, v_term)
             return self._finish(snapshot, model, ocp, res, x_init, t_grid, t_f, build_time,
                                 t_start, ahead, ahead_xv, v_term)
         except Exception as exc:  # noqa: BLE001 - never propagate into the simulation loop
@@ -412,8 +439,30 @@ class Coordinator:
                                   f"exception:{type(exc).__name__}: {exc}", t_start,
                                   build_time=build_time, ahead=ahead, v_term=v_term)
 
+    def _rescue(self, snapshot, model, first: SolveResult, x_init, horizon, t_now_s, t_f,
+                build_time, t_start, ahead, v_term) -> Plan:
+        """Solve once more, cold, on the coarser grid of ``rescue_intervals`` (the first solve
+        ended without success); the plan's diagnostics add up both solves."""
+        log.info("platoon %s: solve ended with %s after %d iterations; rescue solve at N = %d",
+                 snapshot.lead.vehicle_id, first.status, first.iterations,
+                 self.options.rescue_intervals)
+        backend, rescue_build = self.solver_for(model, rescue=True)
+        ocp = backend.ocp
+        t_grid = t_now_s + np.linspace(0.0, horizon, ocp.options.n_intervals + 1)
+        ahead_xv = self.ahead_on_grid(ahead, t_grid)
+        guess = ocp.initial_guess(x_init, horizon, v_term, ahead_xv)
+        res = backend.solve(x_init, horizon, v_term, ocp.pack(guess), None, None, ahead=ahead_xv)
+        res = replace(res, iterations=res.iterations + first.iterations,
+                      wall_time_s=res.wall_time_s + first.wall_time_s,
+                      solver_wall_time_s=res.solver_wall_time_s + first.solver_wall_time_s)
+        return self._finish(snapshot, model, ocp, res, x_init, t_grid, t_f,
+                            build_time + rescue_build, t_start, ahead, ahead_xv, v_term,
+                            rescued_from=f"{first.status} after {first.iterations} iterations",
+                            rescue=True)
+
     def _finish(self, snapshot, model, ocp: PlatoonOCP, res: SolveResult, x_init, t_grid, t_f,
-                build_time, t_start, ahead=None, ahead_xv=None, v_term=None) -> Plan:
+                build_time, t_start, ahead=None, ahead_xv=None, v_term=None, *,
+                rescued_from: str | None = None, rescue: bool = False) -> Plan:
         v_term = self.v_star if v_term is None else v_term
         horizon = t_grid[-1] - t_grid[0]
         traj = ocp.unpack(res.w)
@@ -436,12 +485,15 @@ class Coordinator:
             reason = "non_finite"
         diag = Diagnostics(res.status, res.success, res.iterations, res.wall_time_s,
                            res.solver_wall_time_s, time.perf_counter() - t_start, build_time,
-                           res.warm_started, terms, soft, hard, smooth_err, reason)
+                           res.warm_started, terms, soft, hard, smooth_err, reason, rescued_from)
         if reason is not None:
             log.info("platoon %s: fallback (%s)", snapshot.lead.vehicle_id, reason)
             return self._fallback(snapshot, model, x_init, t_grid[0], t_f, reason, t_start,
                                   diag=diag, ahead=ahead, v_term=v_term)
-        warm = WarmStart(self._key(model), tuple(v.vehicle_id for v in self._members(snapshot, model)),
+        # a rescue plan's multipliers belong to the rescue grid: the next solve of the main
+        # solver starts cold (the key differs)
+        key = self._key(model) + (("rescue",) if rescue else ())
+        warm = WarmStart(key, tuple(v.vehicle_id for v in self._members(snapshot, model)),
                          t_grid, traj, res.lam_x, res.lam_g)
         return self._make_plan(snapshot, model, t_grid, traj.states, traj.controls, t_f, diag,
                                False, warm, ahead, v_term)

@@ -9,6 +9,7 @@ from cloud_coordinator import (
 )
 from cloud_coordinator.benchmark import paper_instance
 from cloud_coordinator.dynamics import PlatoonModel
+from cloud_coordinator.ocp import OcpOptions
 
 PRM = Params()
 SIGNAL = SignalWindow(next_green_start_s=25.0, next_red_start_s=55.0, cycle_s=90.0)
@@ -284,3 +285,51 @@ def test_short_platoon_intervals_apply_by_structure():
                 {"short_platoon_max_guided": -1}):
         with pytest.raises(CoordinatorError, match=next(iter(bad))):
             CoordinatorOptions(**bad)
+
+
+def _coordinator(n_intervals, rescue, max_iter=300):
+    return Coordinator(PRM, "1+n+1", CoordinatorOptions(
+        ocp=OcpOptions(n_intervals=n_intervals), time_budget_s=60.0,
+        solver=SolverOptions(max_wall_time_s=60.0, max_iter=max_iter),
+        short_platoon_intervals=None, rescue_intervals=rescue))
+
+
+def test_rescue_solve_on_the_coarser_grid_after_a_failed_solve():
+    """rescue_intervals: a solve that runs out of iterations is solved once more, cold, at the
+    rescue N; the plan is the one a direct solve at that N gives, and the diagnostics add up both."""
+    snap = instance(1)
+    # which grid needs more iterations on this instance (measured, not assumed)
+    direct = {N: _coordinator(N, None).plan(snap, SIGNAL, 0.0) for N in (25, 50)}
+    iters = {N: p.diagnostics.iterations for N, p in direct.items()}
+    assert not any(p.fallback for p in direct.values()) and iters[25] != iters[50]
+    main_n, rescue_n = (25, 50) if iters[25] > iters[50] else (50, 25)
+    cap = iters[main_n] - 1                 # the main grid fails, the rescue grid converges
+    plan = _coordinator(main_n, rescue_n, max_iter=cap).plan(snap, SIGNAL, 0.0)
+    d = plan.diagnostics
+    assert not plan.fallback and len(plan.t_grid) == rescue_n + 1
+    assert d.rescued_from == f"Maximum_Iterations_Exceeded after {cap} iterations"
+    assert d.iterations == cap + iters[rescue_n]
+    np.testing.assert_allclose(plan.lead_speed, direct[rescue_n].lead_speed, atol=1e-6)
+    np.testing.assert_allclose(plan.trailing_speed, direct[rescue_n].trailing_speed, atol=1e-6)
+    assert plan.warm_start is not None and plan.warm_start.key[-1] == "rescue"
+    # without a rescue the same cap gives the fallback plan
+    plain = _coordinator(main_n, None, max_iter=cap).plan(snap, SIGNAL, 0.0)
+    assert plain.fallback and plain.diagnostics.rescued_from is None
+    assert plain.diagnostics.fallback_reason == "solver:Maximum_Iterations_Exceeded"
+
+
+def test_a_failed_rescue_gives_the_fallback_and_reports_both_solves():
+    plan = _coordinator(50, 25, max_iter=3).plan(instance(2), SIGNAL, 0.0)
+    d = plan.diagnostics
+    assert plan.fallback and d.fallback_reason == "solver:Maximum_Iterations_Exceeded"
+    assert d.rescued_from == "Maximum_Iterations_Exceeded after 3 iterations" and d.iterations == 6
+    # no rescue where the structure's N already is the rescue's
+    same = _coordinator(25, 25, max_iter=3).plan(instance(2), SIGNAL, 0.0)
+    assert same.fallback and same.diagnostics.rescued_from is None and same.diagnostics.iterations == 3
+
+
+def test_rescue_intervals_is_checked():
+    from cloud_coordinator import CoordinatorError
+    for bad in (1, True, 2.5, "25"):
+        with pytest.raises(CoordinatorError, match="rescue_intervals"):
+            CoordinatorOptions(rescue_intervals=bad)

@@ -102,6 +102,7 @@ class PlatoonMethod(Method):
             ocp=ocp, solver=solver, time_budget_s=budget, max_cached_solvers=mcs,
             short_platoon_intervals=opts["short_platoon_intervals"],
             short_platoon_max_guided=int(opts["short_platoon_max_guided"]),
+            rescue_intervals=opts["rescue_intervals"],
             one_plus_n_uses_plant_p=opts["predict_with_plant_p"], fuel_model=opts["fuel_model"]))
         self.max_gap_m = (float(params.h_c_m) + GUIDANCE_MARGIN_M if opts["max_gap_m"] is None
                           else float(opts["max_gap_m"]))
@@ -134,7 +135,7 @@ class PlatoonMethod(Method):
         self.counts = {"platoons_formed": 0, "plans": 0, "replans": 0, "fallbacks": 0,
                        "missed_window_replans": 0, "trailing_lost": 0, "lead_lost": 0,
                        "members_left": 0, "replans_skipped": 0, "platoons_cut": 0,
-                       "failsafe_replans": 0}
+                       "failsafe_replans": 0, "rescue_solves": 0, "rescued_plans": 0}
         self.failsafe_counts: dict[str, int] = {name: 0 for name in FAILSAFES}
         """Commands of planned CAVs that each failsafe changed."""
         self.planned_commands = 0
@@ -404,6 +405,9 @@ class PlatoonMethod(Method):
                 return self._storage_refuse(snap, lead, previous, fit)
         self.counts["plans"] += 1
         d = plan.diagnostics
+        if d.rescued_from is not None:
+            self.counts["rescue_solves"] += 1
+            self.counts["rescued_plans"] += not plan.fallback
         ids = psnap.vehicle_ids
         trailing = psnap.trailing.vehicle_id if (psnap.trailing is not None and plan.trailing_id) else None
         guided = tuple(v.vehicle_id for v in psnap.guided)
