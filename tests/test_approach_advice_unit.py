@@ -89,3 +89,43 @@ def test_an_advised_cav_slows_at_the_advice_deceleration():
         d = coasting_decel_mps2(v)
         assert hbefa4_fuel_rate(v, -d) == 0.0 and hbefa4_fuel_rate(v, -d + 0.03) > 0.0
     assert 0.25 < coasting_decel_mps2(14.0) < 0.35
+
+
+def test_a_cav_that_needs_no_advice_is_checked_again_only_every_advice_period():
+    """The advice is computed once per ADVICE_PERIOD_S for every OZ CAV, advised or not (the
+    signal queries behind it are the per-step cost of the option); a CAV that the next check finds
+    in front of a red is then advised."""
+    from types import SimpleNamespace
+
+    from cloud_coordinator import Params
+    from controller.methods.approach_advice import ADVICE_PERIOD_S, ApproachAdvisor
+    from controller.snapshot import CAV, OZ
+
+    cav = SimpleNamespace(id="c", kind=CAV, zone=OZ, speed_mps=14.0, dist_to_stop_m=700.0,
+                          approach="north")
+    snap = SimpleNamespace(time_s=0.0, step_length_s=0.1, vehicles={"c": cav},
+                           approach_vehicles=lambda approach: [cav])
+    calls = []
+    green_now = SimpleNamespace(windows=((0.0, 200.0),))     # crosses free at 50 s: no advice
+    info = {"now": green_now}
+    actuator = SimpleNamespace(command_speed=lambda vid, speed, source: None,
+                               release=lambda vid: None)
+
+    def windows(vid):
+        calls.append(snap.time_s)
+        return info["now"]
+
+    advisor = ApproachAdvisor(Params(), 1.87, 13.0, 5.0, -0.98, 0.5, failsafes=False)
+    steps = int(round(2.5 * ADVICE_PERIOD_S / 0.1))
+    for k in range(steps):
+        snap.time_s = round(0.1 * k, 6)
+        if snap.time_s >= ADVICE_PERIOD_S + 0.05:
+            info["now"] = SimpleNamespace(windows=((80.0, 110.0),))   # now a red until 80 s
+        advisor.step(snap, windows, actuator, busy=())
+    assert calls[:2] == [0.0, pytest.approx(ADVICE_PERIOD_S)]
+    # advised at the check at 2 s (the red appeared at 1.1 s): it reaches the line at 80 s
+    assert "c" in advisor.advised and advisor.advised["c"][0] == pytest.approx(700.0 / 78.0)
+    assert len(calls) == 3                                   # 0, 1 and 2 s: not every 0.1 s step
+    cav.zone = "CZ"                                          # left the OZ: forgotten
+    advisor.step(snap, windows, actuator, busy=())
+    assert "c" not in advisor.advised and "c" not in advisor.unadvised_until

@@ -68,6 +68,9 @@ class ApproachAdvisor:
         self.failsafes = bool(failsafes)
         self.advised: dict[str, tuple[float, float]] = {}
         """CAV id -> (advised speed [m/s], next time it is computed again [s])."""
+        self.unadvised_until: dict[str, float] = {}
+        """CAV id -> next time [s] a CAV that needed no advice is checked again (like an advised
+        one, every ``ADVICE_PERIOD_S``, not every simulation step)."""
         self.vehicles_advised: set[str] = set()
         self.commands = 0
         self.failsafe_counts: dict[str, int] = {name: 0 for name in FAILSAFES}
@@ -83,6 +86,9 @@ class ApproachAdvisor:
                 del self.advised[vid]
                 if v is not None and vid not in busy:
                     actuator.release(vid)
+        for vid in [u for u in self.unadvised_until
+                    if (w := snap.vehicles.get(u)) is None or w.zone != OZ or u in busy]:
+            del self.unadvised_until[vid]
         v_max = float(self.params.v_max_mps)
         for v in snap.vehicles.values():
             if v.kind != CAV or v.zone != OZ or v.id in busy:
@@ -90,12 +96,16 @@ class ApproachAdvisor:
             held = self.advised.get(v.id)
             if held is not None and t < held[1] - 1e-9:
                 continue
+            if held is None and t < self.unadvised_until.get(v.id, -math.inf) - 1e-9:
+                continue
             speed = self._advice(snap, v, signal_windows, v_max)
             if speed is None:
                 if held is not None:
                     del self.advised[v.id]
                     actuator.release(v.id)
+                self.unadvised_until[v.id] = t + ADVICE_PERIOD_S
                 continue
+            self.unadvised_until.pop(v.id, None)
             self.advised[v.id] = (speed, t + ADVICE_PERIOD_S)
             self.vehicles_advised.add(v.id)
         dt = snap.step_length_s
