@@ -152,6 +152,10 @@ class Snapshot:
     the reader keeps observing on the exit lanes (in this mapping only)."""
     exit_span_m: float = 0.0
     """How far past the stop line vehicles are observed [m] (:data:`FUEL_EXIT_DISTANCE_M`); 0: no span."""
+    ends_before_line: frozenset[str] = frozenset()
+    """Observed vehicles whose route ends on their approach's stop-line edge: they leave the network
+    before the stop line (SUMO's arrivalPos), so they never cross it and no light holds them. Read
+    from the route when the vehicle is first observed (a later reroute is not seen)."""
     _cols: Any = field(default=None, repr=False, compare=False)
     """Cache of :meth:`cols`: (the vehicles mapping it was made from, its columns)."""
 
@@ -402,6 +406,10 @@ class SnapshotReader:
         self._lane_length: dict[str, float] = {}
         self._mz_prefixes: tuple[str, ...] = ()
         self._subscribed: set[str] = set()
+        self._approach_edge: dict[str, str] = {}
+        """Approach lane -> the edge of its stop line."""
+        self._ending: set[str] = set()
+        """Subscribed vehicles whose route ends on their approach's stop-line edge."""
         self._started = False
         self.step_length_s = 0.0
         self.results_s = 0.0
@@ -428,6 +436,7 @@ class SnapshotReader:
         sim.trafficlight.subscribe(self.layout.tls_id, (tc.TL_RED_YELLOW_GREEN_STATE,))
         # distance from each zone lane's end to the stop line
         for z in self.layout.zones:
+            self._approach_edge[z.lane] = z.approach_edge or z.lane.rsplit("_", 1)[0]
             chain: list[str] = []
             for lane in (*z.oz_lanes, *z.cz_lanes, z.lane):
                 if not chain or chain[-1] != lane:
@@ -504,6 +513,7 @@ class SnapshotReader:
         span_only = self._span_only
         for vid in arrived:
             subscribed.discard(vid)
+            self._ending.discard(vid)
             infos.pop(vid, None)
             self._veh_type_id.pop(vid, None)
             line_odo.pop(vid, None)
@@ -528,9 +538,13 @@ class SnapshotReader:
                 for vid in ids:
                     if vid not in zone_of:
                         zone_of[vid] = (OZ, lane)
+        ending = self._ending
         for vid in zone_of:
             if vid not in subscribed:
                 self._subscribe_vehicle(vid)
+                route = sim.vehicle.getRoute(vid)
+                if route and route[-1] == self._approach_edge.get(zone_of[vid][1]):
+                    ending.add(vid)
             elif vid in span_only:        # back in a zone within the span (a loop route): observed as usual
                 span_only.discard(vid)
                 self._subscribe_vehicle(vid)
@@ -620,10 +634,12 @@ class SnapshotReader:
         for vid in drop:
             sim.vehicle.unsubscribe(vid)
             subscribed.discard(vid)
+            ending.discard(vid)
             line_odo.pop(vid, None)
             span_only.discard(vid)
         for vid in narrow:
             sim.vehicle.subscribe(vid, _SPAN_ONLY_VARS)
             span_only.add(vid)
         return Snapshot(time_s, self.step_length_s, vehicles, departed, arrived,
-                        self.layout.tls_id, tls_state, members, span, span_m)
+                        self.layout.tls_id, tls_state, members, span, span_m,
+                        frozenset(ending) if ending else frozenset())

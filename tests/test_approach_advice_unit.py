@@ -72,7 +72,7 @@ def test_an_advised_cav_slows_at_the_advice_deceleration():
 
     cav = SimpleNamespace(id="c", kind=CAV, zone=OZ, speed_mps=14.0, dist_to_stop_m=700.0,
                           approach="north")
-    snap = SimpleNamespace(time_s=10.0, step_length_s=0.1, vehicles={"c": cav},
+    snap = SimpleNamespace(time_s=10.0, step_length_s=0.1, vehicles={"c": cav}, ends_before_line=frozenset(),
                            approach_vehicles=lambda approach: [cav])
     info = SimpleNamespace(windows=((80.0, 110.0), (150.0, 180.0)))   # red until 80 s
     sent = {}
@@ -103,7 +103,7 @@ def test_a_cav_that_needs_no_advice_is_checked_again_only_every_advice_period():
 
     cav = SimpleNamespace(id="c", kind=CAV, zone=OZ, speed_mps=14.0, dist_to_stop_m=700.0,
                           approach="north")
-    snap = SimpleNamespace(time_s=0.0, step_length_s=0.1, vehicles={"c": cav},
+    snap = SimpleNamespace(time_s=0.0, step_length_s=0.1, vehicles={"c": cav}, ends_before_line=frozenset(),
                            approach_vehicles=lambda approach: [cav])
     calls = []
     green_now = SimpleNamespace(windows=((0.0, 200.0),))     # crosses free at 50 s: no advice

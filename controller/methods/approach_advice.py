@@ -90,8 +90,9 @@ class ApproachAdvisor:
                     if (w := snap.vehicles.get(u)) is None or w.zone != OZ or u in busy]:
             del self.unadvised_until[vid]
         v_max = float(self.params.v_max_mps)
+        ending = snap.ends_before_line
         for v in snap.vehicles.values():
-            if v.kind != CAV or v.zone != OZ or v.id in busy:
+            if v.kind != CAV or v.zone != OZ or v.id in busy or v.id in ending:
                 continue
             held = self.advised.get(v.id)
             if held is not None and t < held[1] - 1e-9:
@@ -125,8 +126,10 @@ class ApproachAdvisor:
         info = signal_windows(cav.id)
         if info is None or not info.windows:
             return None
+        ending = snap.ends_before_line      # they leave before the line: no place in its queue
         lane = [u for u in snap.approach_vehicles(cav.approach)
-                if u.dist_to_stop_m <= cav.dist_to_stop_m + 1e-6 and u.dist_to_stop_m > 0]
+                if u.dist_to_stop_m <= cav.dist_to_stop_m + 1e-6 and u.dist_to_stop_m > 0
+                and u.id not in ending]
         if not lane or lane[-1].id != cav.id:
             return None
         cruise = [v_max if u.kind == CAV else self.hdv_free_speed_mps for u in lane]

@@ -257,6 +257,14 @@ class PlatoonMethod(Method):
         lane = [v for v in lane if v.id == lead.id or self.member_of.get(v.id, lead.id) == lead.id]
         if not lane or lane[0].id != lead.id:
             return None
+        # a vehicle whose trip ends before the stop line never crosses it: the platoon ends in
+        # front of it (planning it to a green would hold it, and those behind it, for nothing)
+        ending = snap.ends_before_line
+        if ending:
+            cut = next((k for k, v in enumerate(lane) if v.id in ending), len(lane))
+            if cut == 0:
+                return None
+            lane = lane[:cut]
         psnaps = form_platoons([self._plan_vehicle(v) for v in lane], self.coordinator_method,
                                max_guided=int(self.opts["max_guided"]),
                                min_guided=int(self.opts["min_guided"]),
