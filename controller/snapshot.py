@@ -153,9 +153,10 @@ class Snapshot:
     exit_span_m: float = 0.0
     """How far past the stop line vehicles are observed [m] (:data:`FUEL_EXIT_DISTANCE_M`); 0: no span."""
     ends_before_line: frozenset[str] = frozenset()
-    """Observed vehicles whose route ends on their approach's stop-line edge: they leave the network
-    before the stop line (SUMO's arrivalPos), so they never cross it and no light holds them. Read
-    from the route when the vehicle is first observed (a later reroute is not seen)."""
+    """Observed vehicles that will not cross their approach's stop line: the rest of their route
+    does not go on past the stop-line edge (the trip ends on the approach, on that edge or upstream
+    of it, where SUMO lets it drive to its arrivalPos whatever the light; or it turns off upstream). Read from the route when the
+    vehicle is first observed (a later reroute is not seen)."""
     _cols: Any = field(default=None, repr=False, compare=False)
     """Cache of :meth:`cols`: (the vehicles mapping it was made from, its columns)."""
 
@@ -409,7 +410,7 @@ class SnapshotReader:
         self._approach_edge: dict[str, str] = {}
         """Approach lane -> the edge of its stop line."""
         self._ending: set[str] = set()
-        """Subscribed vehicles whose route ends on their approach's stop-line edge."""
+        """Subscribed vehicles whose route does not reach their approach's stop-line edge."""
         self._started = False
         self.step_length_s = 0.0
         self.results_s = 0.0
@@ -542,8 +543,12 @@ class SnapshotReader:
         for vid in zone_of:
             if vid not in subscribed:
                 self._subscribe_vehicle(vid)
-                route = sim.vehicle.getRoute(vid)
-                if route and route[-1] == self._approach_edge.get(zone_of[vid][1]):
+                # it crosses the line only if the rest of its route (from the edge it is on) goes
+                # on past the stop-line edge: else the trip ends on the approach (on that edge or
+                # upstream of it) or turns off upstream
+                stop_edge = self._approach_edge.get(zone_of[vid][1])
+                rest = sim.vehicle.getRoute(vid)[max(0, sim.vehicle.getRouteIndex(vid)):]
+                if stop_edge not in rest[:-1]:
                     ending.add(vid)
             elif vid in span_only:        # back in a zone within the span (a loop route): observed as usual
                 span_only.discard(vid)

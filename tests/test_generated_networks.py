@@ -227,3 +227,44 @@ def test_every_method_completes_without_added_safety_events(runs):
         assert mm["lone_cav_plans"] == "with_oz" and mm["lone_cavs_unplanned"] > 0
         assert all(p["lead_distance_m"] <= 98.0 - 30.0 + 1e-6 for p in mm["platoons"]), mm["platoons"]
         assert metrics[method]["control"]["commands"].get(method, 0) > 0
+
+
+
+_ENDERS = """<routes>
+    <vType id="CAV" length="5.00" accel="3.00" decel="6.00" minGap="2.50" tau="1.00" sigma="0.00">
+        <param key="mixedPlatoon.kind" value="CAV"/>
+    </vType>
+    <vType id="HDV" length="5.00" accel="3.00" decel="6.00" minGap="2.50" tau="1.00" sigma="0.50">
+        <param key="mixedPlatoon.kind" value="HDV"/>
+    </vType>
+    <route id="through" edges="A1B1 A1B1.110.00 B1C1 B1C1.110.00"/>
+    <route id="ends_upstream" edges="A1B1"/>
+    <route id="ends_at_line" edges="A1B1 A1B1.110.00"/>
+    <vehicle id="lead" type="CAV" route="through" depart="40" departLane="0" departPos="40" departSpeed="6"/>
+    <vehicle id="hdv" type="HDV" route="through" depart="40" departLane="0" departPos="26" departSpeed="6"/>
+    <vehicle id="ender" type="CAV" route="{route}" depart="40" departLane="0" departPos="12" departSpeed="6"/>
+</routes>
+"""
+
+
+@pytest.mark.parametrize("route", ["ends_upstream", "ends_at_line"])
+def test_a_cav_whose_trip_ends_on_the_approach_is_never_planned(grid, tmp_path, route):
+    """A trip that ends on B1's approach (upstream of the turn-lane split, or on the stop-line edge)
+    never crosses the line, and SUMO lets it drive to its arrival whatever the light. The CAV that
+    would be the platoon's trailing CAV ends its trip there: the platoon (lead and guided HDV) is
+    planned without it, and it gets no command."""
+    import csv
+    cfg, _net, _demand = grid
+    demand = tmp_path / "enders.rou.xml"
+    demand.write_text(_ENDERS.format(route=route))
+    folder = _batch(cfg, demand, "1+n+1", tmp_path / "out", "--end", "150")
+    mm = json.loads((folder / "metrics.json").read_text())["method_metrics"]
+    with open(folder / "vehicles.csv", newline="") as fh:
+        rows = {r["id"]: r for r in csv.DictReader(fh)}
+    assert rows["ender"]["approach_edge"] and rows["ender"]["completed"] == "1"
+    platoons = [(p["lead_id"], tuple(p["guided_ids"]), p["trailing_id"]) for p in mm["platoons"]]
+    assert platoons == [("lead", ("hdv",), None)], platoons
+    assert int(rows["ender"]["commanded_steps"] or 0) == 0
+    s = json.loads((folder / "metrics.json").read_text())["safety"]
+    assert s["collisions"] == 0 and s["teleports"] == 0 and s["emergency_braking"] == 0, s
+
