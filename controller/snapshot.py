@@ -155,8 +155,9 @@ class Snapshot:
     ends_before_line: frozenset[str] = frozenset()
     """Observed vehicles that will not cross their approach's stop line: the rest of their route
     does not go on past the stop-line edge (the trip ends on the approach, on that edge or upstream
-    of it, where SUMO lets it drive to its arrivalPos whatever the light; or it turns off upstream). Read from the route when the
-    vehicle is first observed (a later reroute is not seen)."""
+    of it, where SUMO lets it drive to its arrivalPos whatever the light; or it turns off
+    upstream). Read from the route when the vehicle is first observed (a later reroute is not
+    seen)."""
     _cols: Any = field(default=None, repr=False, compare=False)
     """Cache of :meth:`cols`: (the vehicles mapping it was made from, its columns)."""
 
