@@ -93,7 +93,8 @@ class CoordinatorOptions:
     """After a solve that the solver ends without success (e.g. IPOPT's
     Maximum_Iterations_Exceeded), the platoon is solved once more, cold, with this number N of
     control intervals before the fallback plan is taken (None: no second solve; none either where
-    the structure's N already is this). The rescue's solver is cached per structure beside the
+    the structure's N already is this, nor after a solve that used up ``time_budget_s``: the two
+    solves together must fit the budget, else the plan is the fallback with reason "time_budget"). The rescue's solver is cached per structure beside the
     main one. Measured (docs/methods.md, "Rescue solves"): the 12-vehicle platoons of the paper's
     phase sweep that ran out of iterations at N = 50 converge at N = 25 in 240-270 iterations."""
     fuel_model: str = "akcelik"
@@ -426,7 +427,10 @@ class Coordinator:
             # a back-end that built its warm-start instance in this call
             build_time += getattr(backend, "warm_build_time_s", 0.0) - warm_built
             rescue_n = self.options.rescue_intervals
-            if not res.success and rescue_n is not None and rescue_n != ocp.options.n_intervals:
+            # not when the first solve already used the time budget: both together must fit it
+            if (not res.success and rescue_n is not None and rescue_n != ocp.options.n_intervals
+                    and res.wall_time_s < self.options.time_budget_s
+                    and "walltime" not in res.status.lower()):
                 return self._rescue(snapshot, model, res, x_init, horizon, t_now_s, t_f,
                                     build_time, t_start, ahead, v_term)
             return self._finish(snapshot, model, ocp, res, x_init, t_grid, t_f, build_time,

@@ -333,3 +333,15 @@ def test_rescue_intervals_is_checked():
     for bad in (1, True, 2.5, "25"):
         with pytest.raises(CoordinatorError, match="rescue_intervals"):
             CoordinatorOptions(rescue_intervals=bad)
+
+
+def test_no_rescue_after_a_solve_that_used_up_the_time_budget():
+    """A real-time deadline (time_budget_s) holds for both solves together: a first solve stopped by
+    the wall-clock limit is not solved again."""
+    c = Coordinator(PRM, "1+n+1", CoordinatorOptions(
+        ocp=OcpOptions(n_intervals=50), time_budget_s=1e-4,
+        solver=SolverOptions(max_wall_time_s=1e-4), short_platoon_intervals=None, rescue_intervals=25))
+    c.solver_for(c.model_for(instance(2)))             # built before, so the solve alone is timed
+    plan = c.plan(instance(2), SIGNAL, 0.0)
+    assert plan.fallback and plan.diagnostics.rescued_from is None
+    assert "walltime" in plan.diagnostics.status.lower() or plan.diagnostics.fallback_reason == "time_budget"
