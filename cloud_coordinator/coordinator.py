@@ -97,6 +97,10 @@ class CoordinatorOptions:
     solves together must fit the budget, else the plan is the fallback with reason "time_budget"). The rescue's solver is cached per structure beside the
     main one. Measured (docs/methods.md, "Rescue solves"): the 12-vehicle platoons of the paper's
     phase sweep that ran out of iterations at N = 50 converge at N = 25 in 240-270 iterations."""
+    rescue_max_iter: int | None = 1000
+    """IPOPT's iteration limit of the rescue solve (None: the main solver's ``max_iter``). Measured:
+    the first plan of the sweep's 12-vehicle platoon at phase 10 s (seed 2) needs 529 iterations at
+    N = 25 (320 at N = 50), more than the main limit of 300."""
     fuel_model: str = "akcelik"
     """Fuel rate of the plans' cost (:attr:`dynamics.PlatoonModel.fuel_model`): "akcelik", eq.
     11-12 as in the paper, or "hbefa4", SUMO's own HBEFA4 rate of its default car fitted
@@ -121,6 +125,10 @@ class CoordinatorOptions:
         r = self.rescue_intervals
         if r is not None and (isinstance(r, bool) or not isinstance(r, int) or r < 2):
             raise CoordinatorError(f"CoordinatorOptions.rescue_intervals: must be an integer >= 2 "
+                                   f"or None, got {r!r}")
+        r = self.rescue_max_iter
+        if r is not None and (isinstance(r, bool) or not isinstance(r, int) or r < 1):
+            raise CoordinatorError(f"CoordinatorOptions.rescue_max_iter: must be an integer >= 1 "
                                    f"or None, got {r!r}")
         g = self.short_platoon_max_guided
         if isinstance(g, bool) or not isinstance(g, int) or g < 0:
@@ -326,6 +334,8 @@ class Coordinator:
         ocp_opts = self.ocp_options_for(model)
         if rescue:
             ocp_opts = replace(ocp_opts, n_intervals=int(self.options.rescue_intervals))
+            if self.options.rescue_max_iter is not None:
+                solver_opts = replace(solver_opts, max_iter=int(self.options.rescue_max_iter))
         backend = make_backend(model, ocp_opts, solver_opts)
         cache[key] = backend
         limit = self.options.max_cached_solvers

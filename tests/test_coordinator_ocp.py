@@ -287,11 +287,11 @@ def test_short_platoon_intervals_apply_by_structure():
             CoordinatorOptions(**bad)
 
 
-def _coordinator(n_intervals, rescue, max_iter=300):
+def _coordinator(n_intervals, rescue, max_iter=300, rescue_max_iter=None):
     return Coordinator(PRM, "1+n+1", CoordinatorOptions(
         ocp=OcpOptions(n_intervals=n_intervals), time_budget_s=60.0,
         solver=SolverOptions(max_wall_time_s=60.0, max_iter=max_iter),
-        short_platoon_intervals=None, rescue_intervals=rescue))
+        short_platoon_intervals=None, rescue_intervals=rescue, rescue_max_iter=rescue_max_iter))
 
 
 def test_rescue_solve_on_the_coarser_grid_after_a_failed_solve():
@@ -345,3 +345,19 @@ def test_no_rescue_after_a_solve_that_used_up_the_time_budget():
     plan = c.plan(instance(2), SIGNAL, 0.0)
     assert plan.fallback and plan.diagnostics.rescued_from is None
     assert "walltime" in plan.diagnostics.status.lower() or plan.diagnostics.fallback_reason == "time_budget"
+
+
+def test_the_rescue_has_its_own_iteration_limit():
+    """rescue_max_iter: the rescue solve may run longer than the main one (default 1000; None: the
+    main limit). With the main limit too low for both grids, the larger rescue limit converges."""
+    capped = _coordinator(50, 25, max_iter=3).plan(instance(2), SIGNAL, 0.0)
+    assert capped.fallback and capped.diagnostics.iterations == 6
+    longer = _coordinator(50, 25, max_iter=3, rescue_max_iter=300).plan(instance(2), SIGNAL, 0.0)
+    d = longer.diagnostics
+    assert not longer.fallback and d.rescued_from == "Maximum_Iterations_Exceeded after 3 iterations"
+    assert 3 < d.iterations <= 303 and len(longer.t_grid) == 26
+    assert CoordinatorOptions().rescue_max_iter == 1000
+    from cloud_coordinator import CoordinatorError
+    for bad in (0, True, 2.5):
+        with pytest.raises(CoordinatorError, match="rescue_max_iter"):
+            CoordinatorOptions(rescue_max_iter=bad)

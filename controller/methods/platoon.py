@@ -102,7 +102,7 @@ class PlatoonMethod(Method):
             ocp=ocp, solver=solver, time_budget_s=budget, max_cached_solvers=mcs,
             short_platoon_intervals=opts["short_platoon_intervals"],
             short_platoon_max_guided=int(opts["short_platoon_max_guided"]),
-            rescue_intervals=opts["rescue_intervals"],
+            rescue_intervals=opts["rescue_intervals"], rescue_max_iter=opts["rescue_max_iter"],
             one_plus_n_uses_plant_p=opts["predict_with_plant_p"], fuel_model=opts["fuel_model"]))
         self.max_gap_m = (float(params.h_c_m) + GUIDANCE_MARGIN_M if opts["max_gap_m"] is None
                           else float(opts["max_gap_m"]))
