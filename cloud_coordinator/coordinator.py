@@ -127,8 +127,8 @@ class CoordinatorOptions:
             raise CoordinatorError(f"CoordinatorOptions.rescue_intervals: must be an integer >= 2 "
                                    f"or None, got {r!r}")
         r = self.rescue_max_iter
-        if r is not None and (isinstance(r, bool) or not isinstance(r, int) or r < 1):
-            raise CoordinatorError(f"CoordinatorOptions.rescue_max_iter: must be an integer >= 1 "
+        if r is not None and (isinstance(r, bool) or not isinstance(r, int) or r < 0):
+            raise CoordinatorError(f"CoordinatorOptions.rescue_max_iter: must be an integer >= 0 "
                                    f"or None, got {r!r}")
         g = self.short_platoon_max_guided
         if isinstance(g, bool) or not isinstance(g, int) or g < 0:

@@ -358,6 +358,6 @@ def test_the_rescue_has_its_own_iteration_limit():
     assert 3 < d.iterations <= 303 and len(longer.t_grid) == 26
     assert CoordinatorOptions().rescue_max_iter == 1000
     from cloud_coordinator import CoordinatorError
-    for bad in (0, True, 2.5):
+    for bad in (-1, True, 2.5):
         with pytest.raises(CoordinatorError, match="rescue_max_iter"):
             CoordinatorOptions(rescue_max_iter=bad)

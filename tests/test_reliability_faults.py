@@ -62,7 +62,9 @@ def runs(tmp_path_factory) -> dict[str, Path]:
         "lane_change": {"scenario": str(two / "two.sumocfg"), "demand": str(two / "flows.rou.xml"),
                         "method": "1+n+1", "end_s": 75.0,
                         "faults": {"lane_change_into_cz_at_s": 40.0, "seed": 1}},
-        "max_iter0": {**short, "method": "1+n+1", "method_options": {"max_iter": 0, "max_guided": 3}},
+        # every solve fails: the main one (max_iter 0) and the rescue (rescue_max_iter 0)
+        "max_iter0": {**short, "method": "1+n+1", "method_options": {"max_iter": 0, "rescue_max_iter": 0,
+                                                                      "max_guided": 3}},
         "budget": {**short, "method": "1+n", "method_options": {"time_budget_s": 1e-6, "max_guided": 3}},
         "impossible": {**short, "method": "test-impossible"},
         "raising": {**short, "method": "test-raising"},
@@ -153,6 +155,8 @@ def test_solver_failures_fall_back_and_are_counted(runs, tag, reason):
         assert mm["replans"] >= 1 or all(p["fallbacks"] >= 1 for p in mm["platoons"])
     if tag == "max_iter0":
         assert mm["fallbacks"] == mm["plans"]
+        # each failed solve was rescued once, and the rescue failed too
+        assert mm["rescue_solves"] >= 1 and mm["rescued_plans"] == 0
 
 
 def test_same_inputs_and_seed_reproduce(runs):

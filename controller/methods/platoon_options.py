@@ -96,7 +96,7 @@ _OPTION_CHECKS: dict[str, tuple[str, float, bool]] = {
     "n_intervals": ("int", 2, True),
     "short_platoon_intervals": ("int", 2, True),
     "rescue_intervals": ("int", 2, True),
-    "rescue_max_iter": ("int", 1, True),
+    "rescue_max_iter": ("int", 0, True),
     "short_platoon_max_guided": ("int", 0, False),
     "max_guided": ("int", 0, False),
     "min_guided": ("int", 0, False),
