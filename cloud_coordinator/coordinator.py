@@ -118,29 +118,18 @@ class CoordinatorOptions:
                 raise CoordinatorError(f"CoordinatorOptions.{name}: must be finite and > 0, got {v!r}")
         if self.min_horizon_s >= self.max_horizon_s:
             raise CoordinatorError("CoordinatorOptions.min_horizon_s: must be < max_horizon_s")
-        k = self.short_platoon_intervals
-        if k is not None and (isinstance(k, bool) or not isinstance(k, int) or k < 2):
-            raise CoordinatorError(f"CoordinatorOptions.short_platoon_intervals: must be an integer >= 2 "
-                                   f"or None, got {k!r}")
-        r = self.rescue_intervals
-        if r is not None and (isinstance(r, bool) or not isinstance(r, int) or r < 2):
-            raise CoordinatorError(f"CoordinatorOptions.rescue_intervals: must be an integer >= 2 "
-                                   f"or None, got {r!r}")
-        r = self.rescue_max_iter
-        if r is not None and (isinstance(r, bool) or not isinstance(r, int) or r < 0):
-            raise CoordinatorError(f"CoordinatorOptions.rescue_max_iter: must be an integer >= 0 "
-                                   f"or None, got {r!r}")
-        g = self.short_platoon_max_guided
-        if isinstance(g, bool) or not isinstance(g, int) or g < 0:
-            raise CoordinatorError(f"CoordinatorOptions.short_platoon_max_guided: must be an integer "
-                                   f">= 0, got {g!r}")
+        for name, low, nullable in (("short_platoon_intervals", 2, True), ("rescue_intervals", 2, True),
+                                    ("rescue_max_iter", 0, True), ("short_platoon_max_guided", 0, False),
+                                    ("max_cached_solvers", 1, True)):
+            v = getattr(self, name)
+            if v is None and nullable:
+                continue
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise CoordinatorError(f"CoordinatorOptions.{name}: must be an integer >= {low}"
+                                       f"{' or None' if nullable else ''}, got {v!r}")
         if self.fuel_model not in FUEL_MODELS:
             raise CoordinatorError(f"CoordinatorOptions.fuel_model: expected one of {FUEL_MODELS}, "
                                    f"got {self.fuel_model!r}")
-        m = self.max_cached_solvers
-        if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 1):
-            raise CoordinatorError(f"CoordinatorOptions.max_cached_solvers: must be an integer >= 1 "
-                                   f"or None, got {m!r}")
 
 
 @dataclass(frozen=True)
