@@ -83,7 +83,7 @@ def test_an_advised_cav_slows_at_the_advice_deceleration():
                                   decel_mps2=decel)
         advisor.step(snap, lambda vid: info, actuator, busy=())
         assert sent["c"] == pytest.approx(14.0 - expected * 0.1)
-        assert advisor.advised["c"][0] == pytest.approx(700.0 / 70.0)   # reaches the line at 80 s
+        assert advisor.advised["c"] == pytest.approx(700.0 / 70.0)   # reaches the line at 80 s
 
     for v in (3.0, 8.0, 14.0, 20.0):
         d = coasting_decel_mps2(v)
@@ -124,8 +124,8 @@ def test_a_cav_that_needs_no_advice_is_checked_again_only_every_advice_period():
         advisor.step(snap, windows, actuator, busy=())
     assert calls[:2] == [0.0, pytest.approx(ADVICE_PERIOD_S)]
     # advised at the check at 2 s (the red appeared at 1.1 s): it reaches the line at 80 s
-    assert "c" in advisor.advised and advisor.advised["c"][0] == pytest.approx(700.0 / 78.0)
+    assert "c" in advisor.advised and advisor.advised["c"] == pytest.approx(700.0 / 78.0)
     assert len(calls) == 3                                   # 0, 1 and 2 s: not every 0.1 s step
     cav.zone = "CZ"                                          # left the OZ: forgotten
     advisor.step(snap, windows, actuator, busy=())
-    assert "c" not in advisor.advised and "c" not in advisor.unadvised_until
+    assert "c" not in advisor.advised and "c" not in advisor.next_check_s

@@ -66,11 +66,11 @@ class ApproachAdvisor:
         self.end_margin_s = float(end_margin_s)
         self.failsafe_margin_m = float(failsafe_margin_m)
         self.failsafes = bool(failsafes)
-        self.advised: dict[str, tuple[float, float]] = {}
-        """CAV id -> (advised speed [m/s], next time it is computed again [s])."""
-        self.unadvised_until: dict[str, float] = {}
-        """CAV id -> next time [s] a CAV that needed no advice is checked again (like an advised
-        one, every ``ADVICE_PERIOD_S``, not every simulation step)."""
+        self.advised: dict[str, float] = {}
+        """CAV id -> advised speed [m/s]."""
+        self.next_check_s: dict[str, float] = {}
+        """CAV id -> when [s] the advice of an OZ CAV (advised or not) is computed again: every
+        ``ADVICE_PERIOD_S``, not every simulation step."""
         self.vehicles_advised: set[str] = set()
         self.commands = 0
         self.failsafe_counts: dict[str, int] = {name: 0 for name in FAILSAFES}
@@ -80,37 +80,28 @@ class ApproachAdvisor:
         """Advise the OZ's CAVs for the next step. ``busy``: vehicles a platoon holds (never
         advised; an advised CAV that joins a platoon or leaves the OZ is handed back)."""
         t = snap.time_s
-        for vid in list(self.advised):
+        for vid in list(self.next_check_s):
             v = snap.vehicles.get(vid)
             if v is None or v.zone != OZ or vid in busy:
-                del self.advised[vid]
-                if v is not None and vid not in busy:
+                del self.next_check_s[vid]
+                if self.advised.pop(vid, None) is not None and v is not None and vid not in busy:
                     actuator.release(vid)
-        for vid in [u for u in self.unadvised_until
-                    if (w := snap.vehicles.get(u)) is None or w.zone != OZ or u in busy]:
-            del self.unadvised_until[vid]
         v_max = float(self.params.v_max_mps)
         ending = snap.ends_before_line
         for v in snap.vehicles.values():
-            if v.kind != CAV or v.zone != OZ or v.id in busy or v.id in ending:
+            if (v.kind != CAV or v.zone != OZ or v.id in busy or v.id in ending
+                    or t < self.next_check_s.get(v.id, -math.inf) - 1e-9):
                 continue
-            held = self.advised.get(v.id)
-            if held is not None and t < held[1] - 1e-9:
-                continue
-            if held is None and t < self.unadvised_until.get(v.id, -math.inf) - 1e-9:
-                continue
+            self.next_check_s[v.id] = t + ADVICE_PERIOD_S
             speed = self._advice(snap, v, signal_windows, v_max)
             if speed is None:
-                if held is not None:
-                    del self.advised[v.id]
+                if self.advised.pop(v.id, None) is not None:
                     actuator.release(v.id)
-                self.unadvised_until[v.id] = t + ADVICE_PERIOD_S
                 continue
-            self.unadvised_until.pop(v.id, None)
-            self.advised[v.id] = (speed, t + ADVICE_PERIOD_S)
+            self.advised[v.id] = speed
             self.vehicles_advised.add(v.id)
         dt = snap.step_length_s
-        for vid, (speed, _next) in self.advised.items():
+        for vid, speed in self.advised.items():
             v = snap.vehicles[vid]
             decel = coasting_decel_mps2(v.speed_mps) if self.decel_mps2 is None else self.decel_mps2
             cmd = min(max(speed, v.speed_mps - decel * dt),
