@@ -75,7 +75,7 @@ def test_no_collisions_teleports_or_emergency_braking(run):
 
 def test_the_snapshot_marks_only_the_vehicle_that_ends_before_the_line(tmp_path):
     import libsumo
-    from sumo import SUMO_HOME  # noqa: F401  (the PyPI SUMO's data, as the runs use it)
+    import sumo  # noqa: F401  (importing it sets SUMO_HOME for libsumo, as the runs do)
 
     from controller.snapshot import SnapshotReader, ZoneLayout
     from sumo_scenarios.zones import load_zones
