@@ -15,6 +15,12 @@ Per vehicle (a :class:`VehicleRecord`):
   that took. So every method is charged for the same distance, including the re-acceleration after the
   line. NaN when the vehicle did not drive the whole span: its route ended before, it was still on the
   span at the end of the run, or it went unobserved for a step (e.g. a teleport).
+- Akcelik fuel over the approach [mL]: the span's fuel plus the OZ steps before the CZ entry, i.e. from
+  the vehicle's first step in the OZ (its OZ entry, or its departure inside the OZ) to the span's end.
+  A method that acts in the OZ (the OZ advice, SUMO's GLOSA) slows vehicles before the CZ; the CZ-entry
+  span would miss that coasting and charge only the re-acceleration. NaN when the span is NaN or the
+  vehicle went unobserved between its OZ entry and its CZ entry; equal to the span's fuel for a vehicle
+  first seen in the CZ.
 
 Green phases: for each approach lane the intervals where one of its signal links shows ``G``/``g``; a
 vehicle crossing the stop line counts for the latest green interval of its approach (a crossing on yellow
@@ -34,7 +40,7 @@ from cloud_coordinator.models import akcelik_fuel_rate
 from cloud_coordinator.params import Params
 
 from controller.signal import GREEN_STATES
-from controller.snapshot import CZ, Snapshot, SpanSample
+from controller.snapshot import CZ, OZ, Snapshot, SpanSample
 
 __all__ = ["VehicleRecord", "Recorder"]
 
@@ -65,6 +71,10 @@ class VehicleRecord:
     """Time of the last step counted in the span [s]."""
     span_end_s: float = math.nan
     """First step at or beyond ``exit_span_m`` past the stop line [s]; NaN while not reached."""
+    oz_leg: "OzLeg | None" = None
+    """The OZ steps before the CZ entry (set at the CZ entry; None if first seen in the CZ)."""
+    oz_leg_broken: bool = False
+    """The vehicle went unobserved between its OZ entry and its CZ entry: no approach figure."""
 
     @property
     def cz_travel_time_s(self) -> float:
@@ -84,8 +94,40 @@ class VehicleRecord:
         return self.fuel_cz_ml + self.fuel_post_ml
 
     @property
+    def approach_entry_s(self) -> float:
+        """First step in the OZ before the CZ entry (the CZ entry if none) [s]."""
+        return self.oz_leg.entry_s if self.oz_leg is not None else self.cz_entry_s
+
+    @property
+    def fuel_approach_ml(self) -> float:
+        """Akcelik fuel from the OZ entry to ``exit_span_m`` past the stop line [mL]; NaN if the span was
+        not driven or the OZ leg was not observed whole (after :meth:`Recorder.flush`)."""
+        span = self.fuel_span_ml
+        if math.isnan(span) or self.oz_leg_broken:
+            return math.nan
+        return span + (self.oz_leg.fuel_ml if self.oz_leg is not None else 0.0)
+
+    @property
+    def approach_travel_time_s(self) -> float:
+        """Time from the OZ entry to ``exit_span_m`` past the stop line [s]; NaN like the fuel."""
+        if math.isnan(self.fuel_approach_ml):
+            return math.nan
+        return self.span_end_s - self.approach_entry_s
+
+    @property
     def mean_headway_cz_m(self) -> float:
         return self.headway_sum_m / self.headway_samples if self.headway_samples else math.nan
+
+
+@dataclass(slots=True)
+class OzLeg:
+    """A vehicle's consecutive OZ steps before its CZ entry (Akcelik fuel summed at each flush)."""
+
+    entry_s: float
+    last_s: float
+    fuel_ml: float = 0.0
+    broken: bool = False
+    """A step was unobserved (e.g. a teleport) or the vehicle left the OZ lanes and came back."""
 
 
 class Recorder:
@@ -114,6 +156,14 @@ class Recorder:
         self._post_v: list[float] = []
         self._post_a: list[float] = []
         self._post_dt: list[float] = []
+        #: OZ legs of vehicles in the OZ that have not entered the CZ yet
+        self._oz_legs: dict[str, OzLeg] = {}
+        #: vehicles whose OZ leg was dropped (left the OZ, not into the CZ): a return gives a broken leg
+        self._oz_dropped: set[str] = set()
+        self._oz_objs: list[OzLeg] = []
+        self._oz_v: list[float] = []
+        self._oz_a: list[float] = []
+        self._oz_dt: list[float] = []
         #: how far past the stop line the span reaches [m] (the snapshots' ``exit_span_m``; 0: no span)
         self.exit_span_m = 0.0
         self.steps = 0
@@ -139,12 +189,16 @@ class Recorder:
         vehicles = snapshot.vehicles
         in_cz = self._in_cz
         now_cz: dict[str, str] = {}
+        now_oz: list[str] = []
         for (zone, lane), ids in snapshot.zone_members.items():
             if zone == CZ:
                 for vid in ids:
                     v = vehicles.get(vid)
                     if v is not None and v.zone == CZ:
                         now_cz[vid] = lane
+            elif zone == OZ:
+                now_oz.extend(ids)
+        self._update_oz(now_oz, now_cz, vehicles, t, dt)
         cz_recs = self._fuel_recs
         cz_v = self._fuel_v
         cz_a = self._fuel_a
@@ -158,6 +212,10 @@ class Recorder:
                 rec.in_cz = True
                 if math.isnan(rec.cz_entry_s):
                     rec.cz_entry_s = t
+                    leg = self._oz_legs.pop(vid, None)
+                    if leg is not None:
+                        rec.oz_leg = leg
+                        rec.oz_leg_broken = leg.broken or t - leg.last_s > 1.5 * dt
             rec.approach = v.approach
             cz_recs.append(rec)
             cz_v.append(v.speed_mps)
@@ -201,13 +259,50 @@ class Recorder:
                     rec = records[vid] = VehicleRecord(vid, kinds[i], type_ids[i], t)
                 rec.idle_s += dt
         self._fuel_dt.extend([dt] * (len(cz_recs) - len(self._fuel_dt)))
-        if len(cz_recs) >= self.FUEL_BATCH or len(self._post_recs) >= self.FUEL_BATCH:
+        if (len(cz_recs) >= self.FUEL_BATCH or len(self._post_recs) >= self.FUEL_BATCH
+                or len(self._oz_objs) >= self.FUEL_BATCH):
             self.flush()
         for vid in snapshot.arrived:
             rec = records.get(vid)
             if rec is not None:
                 rec.arrived_s = t
                 rec.span_open = False         # the route ended before the span did: span NaN
+            self._oz_legs.pop(vid, None)
+            self._oz_dropped.discard(vid)
+
+    def _update_oz(self, now_oz: list[str], now_cz: Mapping[str, str],
+                   vehicles: Mapping[str, Any], t: float, dt: float) -> None:
+        """Buffer the OZ samples of vehicles not yet in the CZ; drop legs of vehicles that left the OZ
+        other than into the CZ (their CZ entry, if any, then has no approach figure)."""
+        legs = self._oz_legs
+        records = self.records
+        gap = 1.5 * dt
+        seen = set()
+        for vid in now_oz:
+            v = vehicles.get(vid)
+            if v is None or v.zone != OZ or vid in seen:
+                continue
+            rec = records.get(vid)
+            if rec is not None and not math.isnan(rec.cz_entry_s):
+                continue                      # back in an OZ after the CZ (a loop route): not counted
+            seen.add(vid)
+            leg = legs.get(vid)
+            if leg is None:
+                leg = legs[vid] = OzLeg(t, t, broken=vid in self._oz_dropped)
+            else:
+                if t - leg.last_s > gap:
+                    leg.broken = True
+                leg.last_s = t
+            self._oz_objs.append(leg)
+            self._oz_v.append(v.speed_mps)
+            self._oz_a.append(v.accel_mps2)
+            self._oz_dt.append(dt)
+        if len(legs) > len(seen):
+            for vid in [vid for vid in legs if vid not in seen and vid not in now_cz]:
+                leg = legs[vid]
+                if t - leg.last_s > gap:      # left the OZ, not into the CZ, a step ago or more
+                    del legs[vid]
+                    self._oz_dropped.add(vid)
 
     def _update_span(self, span: Mapping[str, SpanSample], span_m: float, t: float, dt: float) -> None:
         """Buffer the span samples of vehicles past the stop line; close spans that reach ``span_m``."""
@@ -233,7 +328,7 @@ class Recorder:
     def flush(self) -> None:
         """Evaluate the buffered Akcelik fuel samples (done in batches: one numpy call per batch).
 
-        Call before reading ``fuel_cz_ml`` / ``cz_steps`` / ``fuel_span_ml`` mid-run; the plug-in calls it
+        Call before reading ``fuel_cz_ml`` / ``cz_steps`` / ``fuel_span_ml`` / ``fuel_approach_ml`` mid-run; the plug-in calls it
         at the end.
         """
         if self._fuel_recs:
@@ -247,6 +342,11 @@ class Recorder:
             for rec, rate, dt in zip(self._post_recs, np.asarray(rates, float).tolist(), self._post_dt):
                 rec.fuel_post_ml += rate * dt
             self._post_recs, self._post_v, self._post_a, self._post_dt = [], [], [], []
+        if self._oz_objs:
+            rates = akcelik_fuel_rate(np.array(self._oz_v), np.array(self._oz_a), self.params)
+            for leg, rate, dt in zip(self._oz_objs, np.asarray(rates, float).tolist(), self._oz_dt):
+                leg.fuel_ml += rate * dt
+            self._oz_objs, self._oz_v, self._oz_a, self._oz_dt = [], [], [], []
 
     def green_summary(self) -> dict[str, Any]:
         """Vehicles passed per green phase: max, mean over greens with >= 1 vehicle, mean over all."""

@@ -42,7 +42,8 @@ def _mean(values):
 
 def _run_means(csv_path: Path) -> dict[str, float]:
     cols = {"travel_time_s": "cz_travel_time_s", "headway_m": "mean_headway_cz_m", "idling_s": "idle_time_s",
-            "fuel_span_ml": "fuel_akcelik_span_ml", "fuel_cz_ml": "fuel_akcelik_cz_ml"}
+            "fuel_span_ml": "fuel_akcelik_span_ml", "fuel_cz_ml": "fuel_akcelik_cz_ml",
+            "fuel_approach_ml": "fuel_akcelik_approach_ml"}
     values: dict[str, list[float]] = {k: [] for k in cols}
     with open(csv_path, newline="", encoding="utf-8") as fh:
         for row in csv.DictReader(fh):
@@ -160,7 +161,7 @@ def test_phase_sweep_numbers_come_from_the_runs(quick_out):
     assert sw["phases_in_mean"] == sw["phases_s"]
     assert set(sw["by_phase"]) == set(ROWS) == set(sw["mean_over_phases"])
     for row in ROWS:
-        means = {"travel_time_s": [], "fuel_span_l": []}
+        means = {"travel_time_s": [], "fuel_span_l": [], "fuel_approach_l": []}
         for i, phase in enumerate(sw["phases_s"]):
             entry = sw["by_phase"][row][i]
             assert entry["phase_s"] == phase
@@ -175,6 +176,11 @@ def test_phase_sweep_numbers_come_from_the_runs(quick_out):
             assert entry["fuel_span_l"]["mean"] == pytest.approx(span, rel=1e-5), (row, phase)
             # the span reaches past the stop line: more fuel than the CZ alone
             assert entry["fuel_span_l"]["mean"] > entry["fuel_l"]["mean"] > 0
+            # the approach figure adds the OZ steps (the platoon departs inside the OZ)
+            appr = sum(r["fuel_approach_ml"] for r in per_run) / len(per_run) / 1000.0
+            assert entry["fuel_approach_l"]["mean"] == pytest.approx(appr, rel=1e-5), (row, phase)
+            assert entry["fuel_approach_l"]["mean"] > entry["fuel_span_l"]["mean"]
+            means["fuel_approach_l"].append(appr)
             assert entry["stops"]["mean"] is not None and entry["stops"]["mean"] >= 0
             means["travel_time_s"].append(tt)
             means["fuel_span_l"].append(span)

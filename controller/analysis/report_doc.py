@@ -11,8 +11,8 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from controller.analysis.report_figures import plot_green, plot_metric_bars, plot_trajectories
-from controller.analysis.report_values import (KIND_VALUES, RELATIVE_VALUES, RUN_VALUES, STAT_NAMES, GreenPhase,
-                                               ReportOptions, common_span_fuel, controller_rows, method_rank,
+from controller.analysis.report_values import (APPROACH, KIND_VALUES, RELATIVE_VALUES, RUN_VALUES, STAT_NAMES,
+                                               GreenPhase, ReportOptions, common_span_fuel, controller_rows, method_rank,
                                                read_trajectories, resolve_lane, signal_program, trajectory_runs)
 from controller.runs.run_folder import Run, is_number
 
@@ -157,7 +157,8 @@ def write_document(out: Path, runs: Sequence[Run], options: ReportOptions, *,
         "Fuel: Akcelik model (paper eq. 11-12) in the CZ [mL]; the same model from CZ entry to a fixed "
         "distance past the stop line (`metrics.json` `fuel_exit_distance_m`, 200 m by default) over the "
         "CZ-passed vehicles that drove that whole span, so that the re-acceleration after the line counts "
-        "for every method; SUMO HBEFA `fuel_abs` of the whole trip [mg] and per km (total `fuel_abs` over "
+        "for every method; the same from the OZ entry on (`fuel_akcelik_approach_ml`), so that a method's "
+        "work before the CZ counts too; SUMO HBEFA `fuel_abs` of the whole trip [mg] and per km (total `fuel_abs` over "
         "total `routeLength`) over **completed trips only** (empty when no trip completed before the end "
         "of the run).",
         "Vehicles passed per green: per approach and green phase; max over all greens of a run, and mean "
@@ -260,6 +261,7 @@ def write_document(out: Path, runs: Sequence[Run], options: ReportOptions, *,
     doc.img(plot_metric_bars(out, "fuel_per_vehicle.png",
                               [("fuel_akcelik_cz_ml", "Akcelik fuel in the CZ [mL/veh]"),
                                ("fuel_akcelik_span_ml", "Akcelik fuel, CZ entry to span end [mL/veh]"),
+                               ("fuel_akcelik_approach_ml", "Akcelik fuel, OZ entry to span end [mL/veh]"),
                                ("fuel_sumo_mg", "SUMO HBEFA fuel per completed trip [mg/veh]"),
                                ("fuel_sumo_g_per_km", "SUMO HBEFA fuel per km [g/km]")],
                               "Fuel per vehicle", summary, values, runs), "fuel per vehicle")
@@ -366,8 +368,12 @@ def _fuel_section(doc: Document, runs: Sequence[Run], demands: Sequence[str],
           f"after the line up to the span's end ({span_text} past the line, `metrics.json` "
           "`fuel_exit_distance_m`). *All* is over the CZ-passed vehicles of a run that drove the whole span; "
           "*common* over the vehicles that drove it under every method of the same demand and seed (mean "
-          "over those seeds), the fairest comparison. HBEFA: SUMO's `fuel_abs` over completed trips.")
+          "over those seeds), the fairest comparison. *Approach*: the same from the OZ entry on "
+          "(`fuel_akcelik_approach_ml`), which also charges what a method does before the CZ (the OZ "
+          "advice, SUMO's GLOSA), over the vehicles that have it under every method. HBEFA: SUMO's "
+          "`fuel_abs` over completed trips.")
     common = common_span_fuel(runs)
+    common_appr = common_span_fuel(runs, APPROACH)
     for demand in demands:
         rows = [s for s in summary if s["demand"] == demand]
         if not rows:
@@ -379,11 +385,12 @@ def _fuel_section(doc: Document, runs: Sequence[Run], demands: Sequence[str],
             table.append([s["method"], stats_cell(s, "fuel_akcelik_cz_ml"), stats_cell(s, "fuel_akcelik_span_ml"),
                           stats_cell(s, "span_travel_time_s"), stats_cell(s, "span_vehicles_n"),
                           fmt(c.get("fuel_akcelik_cz_ml")), fmt(c.get("fuel_akcelik_span_ml")),
-                          fmt(c.get("vehicles_n"), 1), stats_cell(s, "fuel_sumo_mg"),
-                          stats_cell(s, "fuel_sumo_g_per_km")])
+                          fmt(c.get("vehicles_n"), 1),
+                          fmt(common_appr.get((demand, s["method"]), {}).get(APPROACH)),
+                          stats_cell(s, "fuel_sumo_mg"), stats_cell(s, "fuel_sumo_g_per_km")])
         doc.table(["method", "CZ only, all [mL/veh]", "span, all [mL/veh]", "span time, all [s/veh]",
                    "vehicles over the span", "CZ only, common [mL/veh]", "span, common [mL/veh]",
-                   "common vehicles", "HBEFA [mg/trip]", "HBEFA [g/km]"], table)
+                   "common vehicles", "approach, common [mL/veh]", "HBEFA [mg/trip]", "HBEFA [g/km]"], table)
 
 
 def _trajectory_section(doc: Document, runs: list[Run], demands: list[str], out: Path, options: ReportOptions,

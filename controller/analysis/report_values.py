@@ -29,6 +29,9 @@ __all__ = ["ReportError", "ReportOptions", "GreenPhase", "RUN_VALUES", "RELATIVE
 
 log = logging.getLogger(__name__)
 
+#: vehicles.csv column of the approach fuel (OZ entry to the span's end)
+APPROACH = "fuel_akcelik_approach_ml"
+
 #: methods in the order they are shown; others follow alphabetically
 METHOD_ORDER = ("none", "1+n", "1+n+1", "glosa")
 
@@ -41,6 +44,8 @@ RUN_VALUES: tuple[tuple[str, str, str], ...] = (
     ("fuel_akcelik_span_ml", "Fuel from CZ entry to the span's end past the stop line (Akcelik)", "mL"),
     ("span_travel_time_s", "Time from CZ entry to the span's end past the stop line", "s"),
     ("span_vehicles_n", "Vehicles that drove the whole fuel span", ""),
+    ("fuel_akcelik_approach_ml", "Fuel from OZ entry to the span's end past the stop line (Akcelik)", "mL"),
+    ("approach_travel_time_s", "Time from OZ entry to the span's end past the stop line", "s"),
     ("fuel_sumo_mg", "Fuel per trip (SUMO HBEFA, completed trips)", "mg"),
     ("fuel_sumo_g_per_km", "Fuel per km (SUMO HBEFA, completed trips)", "g/km"),
     ("passed_per_green_max_veh", "Vehicles passed per green, max", "veh"),
@@ -56,10 +61,11 @@ RUN_VALUES: tuple[tuple[str, str, str], ...] = (
 VALUE_NAMES = tuple(v[0] for v in RUN_VALUES)
 #: values shown as a change relative to ``none`` in the report (vehicle means, not counts)
 RELATIVE_VALUES = ("cz_travel_time_s", "idle_time_s", "mean_headway_cz_m", "fuel_akcelik_cz_ml",
-                   "fuel_akcelik_span_ml", "span_travel_time_s", "fuel_sumo_mg", "fuel_sumo_g_per_km",
-                   "passed_per_green_max_veh", "passed_per_green_mean_veh")
+                   "fuel_akcelik_span_ml", "span_travel_time_s", "fuel_akcelik_approach_ml",
+                   "approach_travel_time_s", "fuel_sumo_mg", "fuel_sumo_g_per_km", "passed_per_green_max_veh", "passed_per_green_mean_veh")
 #: the fuel figures the report puts side by side (docs/report.md, "Fuel over the same work")
-FUEL_VALUES = ("fuel_akcelik_cz_ml", "fuel_akcelik_span_ml", "fuel_sumo_mg", "fuel_sumo_g_per_km")
+FUEL_VALUES = ("fuel_akcelik_cz_ml", "fuel_akcelik_span_ml", "fuel_akcelik_approach_ml", "fuel_sumo_mg",
+               "fuel_sumo_g_per_km")
 STAT_NAMES = ("mean", "std", "min", "max", "seeds")
 
 
@@ -183,9 +189,10 @@ def _passed(rows: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
     return [r for r in rows if is_number(r["cz_entry_s"]) and is_number(r["cz_exit_s"])]
 
 
-def _spanned(passed: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
-    """CZ-passed vehicles that drove the whole fuel span (run folders before it have none)."""
-    return [r for r in passed if is_number(r.get("fuel_akcelik_span_ml"))]
+def _spanned(passed: Sequence[Mapping[str, Any]], key: str = "fuel_akcelik_span_ml") -> list[Mapping[str, Any]]:
+    """CZ-passed vehicles that drove the whole fuel span (run folders before it have none); with
+    ``key="fuel_akcelik_approach_ml"``, those with the approach figure (OZ entry to the span's end)."""
+    return [r for r in passed if is_number(r.get(key))]
 
 
 def _approach_lanes(run: Run) -> list[str]:
@@ -302,6 +309,8 @@ def run_values(run: Run, phases: Sequence[GreenPhase] | None = None) -> dict[str
         "fuel_akcelik_span_ml": _mean(r["fuel_akcelik_span_ml"] for r in spanned),
         "span_travel_time_s": _mean(r["span_travel_time_s"] for r in spanned),
         "span_vehicles_n": len(spanned) if spanned or any("fuel_akcelik_span_ml" in r for r in rows) else None,
+        "fuel_akcelik_approach_ml": _mean(r["fuel_akcelik_approach_ml"] for r in _spanned(passed, APPROACH)),
+        "approach_travel_time_s": _mean(r["approach_travel_time_s"] for r in _spanned(passed, APPROACH)),
         "fuel_sumo_mg": _mean(r["fuel_sumo_mg"] for r in completed),
         "fuel_sumo_g_per_km": hbefa_g_per_km(completed),
         "passed_per_green_max_veh": max(counts) if counts else None,
@@ -345,11 +354,14 @@ def aggregate_runs(runs: Sequence[Run], values: Mapping[tuple[str, str, int], Ma
     return rows
 
 
-def common_span_fuel(runs: Sequence[Run]) -> dict[tuple[str, str], dict[str, float | int | None]]:
+def common_span_fuel(runs: Sequence[Run], key: str = "fuel_akcelik_span_ml"
+                     ) -> dict[tuple[str, str], dict[str, float | int | None]]:
     """Per (demand, method): Akcelik fuel over the span and in the CZ averaged over the *same* vehicles for
     every method: per (demand, seed), the vehicle ids that drove the whole span in the run of every
     method of that demand and seed; the per-seed means over them, then the mean over seeds
-    (``fuel_akcelik_span_ml``, ``fuel_akcelik_cz_ml``, ``vehicles_n`` per seed, ``seeds``)."""
+    (``fuel_akcelik_span_ml``, ``fuel_akcelik_cz_ml``, ``vehicles_n`` per seed, ``seeds``). With
+    ``key="fuel_akcelik_approach_ml"`` the same over the approach figure (OZ entry on), returned under
+    that key instead of the span's."""
     out: dict[tuple[str, str], dict[str, float | int | None]] = {}
     for demand in sorted({r.demand for r in runs}):
         druns = [r for r in runs if r.demand == demand]
@@ -359,18 +371,18 @@ def common_span_fuel(runs: Sequence[Run]) -> dict[tuple[str, str], dict[str, flo
             by_method = {r.method: r for r in druns if r.seed == seed}
             if set(by_method) != set(methods):
                 continue                      # a seed not run with every method: not comparable
-            spans = {m: {str(v["id"]): v for v in _spanned(_passed(r.vehicles))} for m, r in by_method.items()}
+            spans = {m: {str(v["id"]): v for v in _spanned(_passed(r.vehicles), key)} for m, r in by_method.items()}
             ids = set.intersection(*(set(s) for s in spans.values()))
             if not ids:
                 continue
             for m in methods:
                 rows = [spans[m][i] for i in sorted(ids)]
-                per[m].append((_mean(v["fuel_akcelik_span_ml"] for v in rows) or 0.0,
+                per[m].append((_mean(v[key] for v in rows) or 0.0,
                                _mean(v["fuel_akcelik_cz_ml"] for v in rows) or 0.0, len(rows)))
         for m in methods:
             vals = per[m]
             out[(demand, m)] = {
-                "fuel_akcelik_span_ml": math.fsum(v[0] for v in vals) / len(vals) if vals else None,
+                key: math.fsum(v[0] for v in vals) / len(vals) if vals else None,
                 "fuel_akcelik_cz_ml": math.fsum(v[1] for v in vals) / len(vals) if vals else None,
                 "vehicles_n": math.fsum(v[2] for v in vals) / len(vals) if vals else None,
                 "seeds": len(vals),
@@ -379,7 +391,8 @@ def common_span_fuel(runs: Sequence[Run]) -> dict[tuple[str, str], dict[str, flo
 
 
 KIND_VALUES = ("cz_travel_time_s", "idle_time_s", "mean_headway_cz_m", "fuel_akcelik_cz_ml", "fuel_akcelik_span_ml",
-               "span_travel_time_s", "fuel_sumo_mg", "fuel_sumo_g_per_km", "cz_passed_n", "span_vehicles_n")
+               "span_travel_time_s", "fuel_akcelik_approach_ml", "approach_travel_time_s", "fuel_sumo_mg",
+               "fuel_sumo_g_per_km", "cz_passed_n", "span_vehicles_n")
 KIND_COLUMNS = ("demand", "method", "kind", "n_seeds") + tuple(
     f"{name}_{s}" for name in KIND_VALUES for s in STAT_NAMES)
 

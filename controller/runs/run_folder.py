@@ -39,6 +39,7 @@ VEHICLE_COLUMNS = (
     "cz_entry_s", "cz_exit_s", "cz_travel_time_s", "idle_time_s", "mean_headway_cz_m",
     "fuel_akcelik_cz_ml", "fuel_sumo_mg", "route_length_m", "time_loss_s",
     "commanded_steps", "overridden_steps", "fuel_akcelik_span_ml", "span_travel_time_s",
+    "fuel_akcelik_approach_ml", "approach_travel_time_s",
 )
 #: vehicles.csv columns read back as text; every other column of :data:`VEHICLE_COLUMNS` is a number
 TEXT_VEHICLE_COLUMNS = ("id", "kind", "type", "approach", "approach_edge")
@@ -163,6 +164,8 @@ def vehicle_rows(recorder: Recorder, tripinfo: Mapping[str, Mapping[str, Any]],
             "overridden_steps": int(overridden_steps.get(vid, 0)),
             "fuel_akcelik_span_ml": rec.fuel_span_ml if rec else math.nan,
             "span_travel_time_s": rec.span_travel_time_s if rec else math.nan,
+            "fuel_akcelik_approach_ml": rec.fuel_approach_ml if rec else math.nan,
+            "approach_travel_time_s": rec.approach_travel_time_s if rec else math.nan,
         })
     return rows
 
@@ -209,6 +212,8 @@ def _group_metrics(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "fuel_sumo_mg": _stats([r["fuel_sumo_mg"] for r in rows if r["completed"]]),
         "fuel_akcelik_span_ml": _stats([r["fuel_akcelik_span_ml"] for r in spanned]),
         "span_travel_time_s": _stats([r["span_travel_time_s"] for r in spanned]),
+        "fuel_akcelik_approach_ml": _stats([r["fuel_akcelik_approach_ml"] for r in passed]),
+        "approach_travel_time_s": _stats([r["approach_travel_time_s"] for r in passed]),
         "fuel_sumo_g_per_km": hbefa_g_per_km(rows),
     }
 

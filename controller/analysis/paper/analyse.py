@@ -68,9 +68,11 @@ def run_table_means(rows: Sequence[Mapping[str, Any]], stops: Mapping[str, float
     SUMO's stop count per vehicle (tripinfo ``waitingCount``), else the ``stops`` mean is NaN.
 
     The same-work quantities (``fuel_span_l``, ``span_time_s``) are means over the platoon vehicles
-    that drove the whole span (``span_vehicles`` of them)."""
+    that drove the whole span (``span_vehicles`` of them); ``fuel_approach_l`` / ``approach_time_s``
+    (from the OZ entry, here the departure, to the span's end) over those with that figure."""
     veh = [r for r in rows if platoon_vehicle(r["id"]) is not None]
     span = [r for r in veh if math.isfinite(r.get("fuel_akcelik_span_ml", math.nan))]
+    appr = [r for r in veh if math.isfinite(r.get("fuel_akcelik_approach_ml", math.nan))]
     stops = stops or {}
     return {
         "travel_time_s": _nanmean(r["cz_travel_time_s"] for r in veh),
@@ -84,6 +86,8 @@ def run_table_means(rows: Sequence[Mapping[str, Any]], stops: Mapping[str, float
         "fuel_span_l": _nanmean(r["fuel_akcelik_span_ml"] / 1000.0 for r in span),
         "span_time_s": _nanmean(r.get("span_travel_time_s", math.nan) for r in span),
         "span_vehicles": float(len(span)),
+        "fuel_approach_l": _nanmean(r["fuel_akcelik_approach_ml"] / 1000.0 for r in appr),
+        "approach_time_s": _nanmean(r["approach_travel_time_s"] for r in appr),
     }
 
 
@@ -118,6 +122,8 @@ SAME_QUANTITIES: dict[str, tuple[str, str]] = {
     "fuel_l": ("Akcelik fuel, CZ only", "L"),
     "fuel_span_l": ("Akcelik fuel, CZ + span", "L"),
     "span_time_s": ("time over CZ + span", "s"),
+    "fuel_approach_l": ("Akcelik fuel, OZ + CZ + span", "L"),
+    "approach_time_s": ("time over OZ + CZ + span", "s"),
 }
 
 
@@ -320,7 +326,8 @@ def analyse(root: Path, sizes: ExperimentSizes, jobs: Sequence[Job], results: Ma
                     split_idle[cls].append(r["idle_time_s"])
         spreads = {k: _spread([s[k] for s in per_seed]) for k in
                    ("travel_time_s", "headway_m", "idling_s", "fuel_l", "fuel_sumo_g", "stopped_share",
-                    "stops", "fuel_span_l", "span_time_s", "span_vehicles")}
+                    "stops", "fuel_span_l", "span_time_s", "span_vehicles", "fuel_approach_l",
+                    "approach_time_s")}
         t2[method] = {k: spreads[k]["mean"] for k in ("travel_time_s", "headway_m", "idling_s")}
         t2_spread[method] = {k: spreads[k] for k in ("travel_time_s", "headway_m", "idling_s", "stopped_share")}
         t2_same[method] = {k: spreads[k] for k in (*SAME_QUANTITIES, "span_vehicles")}
@@ -331,6 +338,7 @@ def analyse(root: Path, sizes: ExperimentSizes, jobs: Sequence[Job], results: Ma
                              for k, v in split.items()}
         t3[method] = {"fuel_l_mean": spreads["fuel_l"]["mean"], "fuel_l": spreads["fuel_l"],
                       "fuel_span_l": spreads["fuel_span_l"],
+                      "fuel_approach_l": spreads["fuel_approach_l"],
                       "fuel_sumo_hbefa_g_mean": spreads["fuel_sumo_g"]["mean"],
                       "fuel_sumo_hbefa_g": spreads["fuel_sumo_g"],
                       "per_vehicle_l": [_r(_nanmean(pv_fuel[i])) if i in pv_fuel else None

@@ -135,8 +135,11 @@ def write_markdown(root: Path, final: Path, sizes: ExperimentSizes, an: Analysis
         "`waitingCount`), the share of vehicles that stopped, Akcelik fuel over the CZ only "
         "(`fuel_akcelik_cz_ml`) and over the same work, CZ entry to "
         f"{_span_m(jobs, results)} m past the stop line (`fuel_akcelik_span_ml`, where every row is back at "
-        "speed), and the time over that span (`span_travel_time_s`). Per run: mean over the platoon "
-        "vehicles; cells: mean over seeds [min, max over seeds].\n")
+        "speed), and the time over that span (`span_travel_time_s`); the same two from the OZ entry (here "
+        "each vehicle's departure, the same place and time for every row) to the span's end "
+        "(`fuel_akcelik_approach_ml`, `approach_travel_time_s`), which also charges what a row does before "
+        "the CZ (the OZ advice). Per run: mean over the platoon vehicles; cells: mean over seeds [min, max "
+        "over seeds].\n")
     add(_quantity_table(js.get("table2_same_quantities") or {}, sizes.variants))
     add("")
     add("CZ travel time = stop-line crossing − CZ entry; headway = front-bumper difference to the leader, "
@@ -189,9 +192,10 @@ def write_markdown(root: Path, final: Path, sizes: ExperimentSizes, an: Analysis
         f"{m}: {_fmt(hb[m], 1)} g" + (f" = {hb[m]['mean'] / GASOLINE_G_PER_L:.3f} L" if hb[m]['mean'] else "")
         for m in METHODS) + ".\n")
     t3 = js["table3"]
-    add("Average Akcelik fuel per vehicle, CZ only / CZ + span (L): " + "; ".join(
+    add("Average Akcelik fuel per vehicle, CZ only / CZ + span / OZ + CZ + span (L): " + "; ".join(
         f"{m}: {_fv((t3.get(m) or js['table3_none'])['fuel_l']['mean'])} / "
-        f"{_fv((t3.get(m) or js['table3_none'])['fuel_span_l']['mean'])}"
+        f"{_fv((t3.get(m) or js['table3_none'])['fuel_span_l']['mean'])} / "
+        f"{_fv(((t3.get(m) or js['table3_none']).get('fuel_approach_l') or {}).get('mean'))}"
         for m in sizes.variants if m == "none" or m in t3) + ".\n")
 
     # the phase sweep
@@ -358,7 +362,7 @@ def _cell(sp: Mapping[str, Any] | None, digits: int) -> str:
 
 
 _DIGITS = {"travel_time_s": 2, "idling_s": 2, "stops": 2, "stopped_share": 2, "fuel_l": 4, "fuel_span_l": 4,
-           "span_time_s": 2}
+           "span_time_s": 2, "fuel_approach_l": 4, "approach_time_s": 2}
 
 
 def _quantity_table(table: Mapping[str, Mapping[str, Any]], rows: Sequence[str]) -> str:
@@ -381,7 +385,8 @@ def _sweep_section(add, sw: Mapping[str, Any], sizes: ExperimentSizes, an: Analy
         f"platoon vehicles; cells: mean over seeds [min, max over seeds] (the JSON also has the population std). "
         f"The last line of each table is the mean over phases of the seed means "
         f"(phases every row has: {len(sw['phases_in_mean'])} of {len(sw['phases_s'])}).\n")
-    for key in ("travel_time_s", "idling_s", "stops", "fuel_span_l", "fuel_l", "span_time_s"):
+    for key in ("travel_time_s", "idling_s", "stops", "fuel_span_l", "fuel_approach_l", "fuel_l", "span_time_s",
+                "approach_time_s"):
         lab, unit = SAME_QUANTITIES[key]
         add(f"### {lab}{f' ({unit})' if unit else ''}\n")
         add("| phase (s) | signal at CZ entry | " + " | ".join(rows) + " |")
@@ -413,7 +418,8 @@ def _sweep_checks(sw: Mapping[str, Any], rows: Sequence[str]) -> str:
                  and by["1+n+1"][i]["idling_s"]["mean"] > by["none"][i]["idling_s"]["mean"] + 1e-9]
         out.append("- 1+n+1 idling ≤ none's at every phase: " + ("yes." if not worse else
                                                                   f"no, more at phase(s) {', '.join(worse)} s."))
-        for key, what in (("travel_time_s", "CZ time"), ("fuel_span_l", "fuel over the same span")):
+        for key, what in (("travel_time_s", "CZ time"), ("fuel_span_l", "fuel over the same span (CZ entry on)"),
+                          ("fuel_approach_l", "fuel over the approach (OZ entry on)")):
             a, b = mo["1+n+1"].get(key), mo["none"].get(key)
             if a is not None and b is not None and b:
                 out.append(f"- Mean over phases, {what}: 1+n+1 {a:.4g} vs none {b:.4g} "
