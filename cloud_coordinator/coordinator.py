@@ -92,10 +92,12 @@ class CoordinatorOptions:
     rescue_intervals: int | None = 25
     """After a solve that the solver ends without success (e.g. IPOPT's
     Maximum_Iterations_Exceeded), the platoon is solved once more, cold, with this number N of
-    control intervals before the fallback plan is taken (None: no second solve; none either where
-    the structure's N already is this, nor after a solve that used up ``time_budget_s``: the two
-    solves together must fit the budget, else the plan is the fallback with reason "time_budget"). The rescue's solver is cached per structure beside the
-    main one. Measured (docs/methods.md, "Rescue solves"): the 12-vehicle platoons of the paper's
+    control intervals before the fallback plan is taken (None: no second solve). Where the
+    structure's N already is this, the rescue is the same grid solved cold with ``rescue_max_iter``;
+    it is skipped when that would repeat the first solve (a cold first solve and no larger limit),
+    and after a solve that used up ``time_budget_s`` (the two solves together must fit the budget,
+    else the plan is the fallback with reason "time_budget"). The rescue's solver is cached per
+    structure beside the main one. Measured (docs/methods.md, "Rescue solves"): the 12-vehicle platoons of the paper's
     phase sweep that ran out of iterations at N = 50 converge at N = 25 in 240-270 iterations."""
     rescue_max_iter: int | None = 1000
     """IPOPT's iteration limit of the rescue solve (None: the main solver's ``max_iter``). Measured:
@@ -425,9 +427,8 @@ class Coordinator:
                                 ahead=ahead_xv)
             # a back-end that built its warm-start instance in this call
             build_time += getattr(backend, "warm_build_time_s", 0.0) - warm_built
-            rescue_n = self.options.rescue_intervals
             # not when the first solve already used the time budget: both together must fit it
-            if (not res.success and rescue_n is not None and rescue_n != ocp.options.n_intervals
+            if (not res.success and self._rescue_differs(ocp, res)
                     and res.wall_time_s < self.options.time_budget_s
                     and "walltime" not in res.status.lower()):
                 return self._rescue(snapshot, model, res, x_init, horizon, t_now_s, t_f,
@@ -441,6 +442,17 @@ class Coordinator:
             return self._fallback(snapshot, model, x_init, t_now_s, t_f,
                                   f"exception:{type(exc).__name__}: {exc}", t_start,
                                   build_time=build_time, ahead=ahead, v_term=v_term)
+
+    def _rescue_differs(self, ocp: PlatoonOCP, first: SolveResult) -> bool:
+        """Whether a rescue solve would be a different solve from the failed first one: another N, a
+        larger iteration limit, or a cold start after a warm-started first solve."""
+        rescue_n = self.options.rescue_intervals
+        if rescue_n is None:
+            return False
+        if rescue_n != ocp.options.n_intervals:
+            return True
+        limit = self.options.rescue_max_iter
+        return bool(first.warm_started) or (limit is not None and limit > self.options.solver.max_iter)
 
     def _rescue(self, snapshot, model, first: SolveResult, x_init, horizon, t_now_s, t_f,
                 build_time, t_start, ahead, v_term) -> Plan:

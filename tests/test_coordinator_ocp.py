@@ -323,9 +323,21 @@ def test_a_failed_rescue_gives_the_fallback_and_reports_both_solves():
     d = plan.diagnostics
     assert plan.fallback and d.fallback_reason == "solver:Maximum_Iterations_Exceeded"
     assert d.rescued_from == "Maximum_Iterations_Exceeded after 3 iterations" and d.iterations == 6
-    # no rescue where the structure's N already is the rescue's
+    # no rescue where it would repeat the first solve: the same N, a cold first solve, the same limit
     same = _coordinator(25, 25, max_iter=3).plan(instance(2), SIGNAL, 0.0)
     assert same.fallback and same.diagnostics.rescued_from is None and same.diagnostics.iterations == 3
+
+
+def test_a_rescue_on_the_same_grid_runs_with_its_own_limit():
+    """A platoon whose N already is the rescue's (e.g. a short platoon at N = 25) is solved once more,
+    cold, on that grid with rescue_max_iter, and converges where the first solve ran out."""
+    direct = _coordinator(25, None).plan(instance(2), SIGNAL, 0.0)
+    assert not direct.fallback and direct.diagnostics.iterations > 3
+    plan = _coordinator(25, 25, max_iter=3, rescue_max_iter=300).plan(instance(2), SIGNAL, 0.0)
+    d = plan.diagnostics
+    assert not plan.fallback and d.rescued_from == "Maximum_Iterations_Exceeded after 3 iterations"
+    assert d.iterations == 3 + direct.diagnostics.iterations and len(plan.t_grid) == 26
+    np.testing.assert_allclose(plan.lead_speed, direct.lead_speed, atol=1e-6)
 
 
 def test_rescue_intervals_is_checked():
