@@ -121,6 +121,23 @@ def test_sumo_keeps_the_commands_of_planned_cavs(runs, method):
     assert mm["failsafe_share"] == pytest.approx(per_platoon / mm["planned_commands"])
 
 
+def test_the_green_start_margin_keeps_sumo_from_braking_leads_for_the_red(runs, tmp_path):
+    """green_start_margin_s "red_light" (the default): a lead planned into a green that has not
+    started crosses late enough that SUMO's red-light check never brakes it. Planned to cross at the
+    green's start (margin 0, the rule before), SUMO brakes it in the last second before the switch."""
+    causes = _metrics(runs["1+n+1"])["control"]["override_causes"].get("1+n+1") or {}
+    assert causes.get("red_light", 0) == 0, causes
+    config = tmp_path / "margin0.json"
+    config.write_text(json.dumps({"method_options": {"green_start_margin_s": 0}}))
+    demand = runs["none"].parent.parent / "cl.rou.xml"
+    proc = _batch(["--scenario", "intersection", "--demand", str(demand), "--method", "1+n+1",
+                   "--end", str(END_S), "--out", str(tmp_path / "runs"), "--config", str(config)])
+    assert proc.returncode == 0, proc.stderr
+    m0 = _metrics(tmp_path / "runs" / "cl__1+n+1__seed1")
+    assert m0["control"]["override_causes"]["1+n+1"].get("red_light", 0) > 0
+    assert m0["method_metrics"]["plans"] > 0
+
+
 def test_lead_cav_reaches_stop_line_inside_its_planned_green(runs):
     m = _metrics(runs["1+n+1"])
     platoons = [p for p in m["method_metrics"]["platoons"] if p["lead_cross_s"] is not None]

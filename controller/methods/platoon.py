@@ -19,7 +19,7 @@ import numpy as np
 
 from cloud_coordinator import AheadTrajectory, Coordinator, SignalWindow, form_platoons
 from cloud_coordinator.platoon import PlatoonSnapshot
-from cloud_coordinator.timing import platoon_green_timing
+from cloud_coordinator.timing import platoon_green_timing, red_light_margin_s
 from cloud_coordinator.coordinator import CoordinatorOptions, Plan
 from cloud_coordinator.approach import earliest_arrival_s
 from cloud_coordinator.interrupts import raise_if_interrupted
@@ -34,7 +34,7 @@ from controller.methods.approach_advice import ApproachAdvisor
 from controller.errors import ConfigError
 from controller.methods.base import Method, register_method
 from controller.methods.failsafes import FAILSAFES, apply_failsafes
-from controller.methods.platoon_options import PLATOON_DEFAULTS, check_platoon_options
+from controller.methods.platoon_options import PLATOON_DEFAULTS, RED_LIGHT_MARGIN, check_platoon_options
 from controller.methods.platoon_records import ActivePlatoon as _Active, PlatoonRecord, record_row
 from controller.methods.short_approaches import StorageGuard, first_plan_wait_s
 from controller.methods.prediction import (arrival_time, clear_time, free_vehicle_prediction, green_to_use,
@@ -118,8 +118,10 @@ class PlatoonMethod(Method):
         comfortable stopping distance v*^2 / 2b of the line at the yellow's onset, so SUMO lets it
         pass (0.98 s with Table 1). Measured: one headway d*/v* (1.87 s) instead carried members
         that SUMO then stopped at the yellow."""
-        self.start_margin_s = float(opts["green_start_margin_s"])
-        """The lead reaches the line no sooner than this after its green starts [s]."""
+        margin = opts["green_start_margin_s"]
+        self.start_margin_s: float | None = None if margin == RED_LIGHT_MARGIN else float(margin)
+        """The lead reaches the line no sooner than this after its green starts [s]; None: the
+        red-light margin at the plan's terminal speed (:func:`red_light_margin_s`)."""
         self._actuator: "Actuator | None" = None
         self._tails: dict[str, PlatoonRecord] = {}
         self._cut_from: dict[str, float] = {}
@@ -286,8 +288,11 @@ class PlatoonMethod(Method):
         return earliest_arrival_s(float(lead.dist_to_stop_m), float(lead.speed_mps), cap, prm.a_max_mps2)
 
     def _signal_window(self, snap: "Snapshot", lead: "SnapshotVehicle", ahead: AheadTrajectory | None,
-                       members: "list[SnapshotVehicle]") -> tuple[SignalWindow, float, float, int, float] | None:
+                       members: "list[SnapshotVehicle]", start_margin_s: float = 0.0
+                       ) -> tuple[SignalWindow, float, float, int, float] | None:
         """(eq. 22 window, its start and end, members carried, tail deadline) for the platoon.
+        ``start_margin_s``: the lead reaches the line no sooner than this after a green that has not
+        started yet (``green_start_margin_s``, with "whole" timing).
 
         ``platoon_timing`` "whole": :func:`cloud_coordinator.timing.platoon_green_timing` (the lead
         arrives early enough for the last member to clear the green; a green that cannot take the
@@ -327,7 +332,7 @@ class PlatoonMethod(Method):
                                            and self.coordinator_method == "1+n+1" else self.guided_free_speed)
             for k, v in enumerate(members) if k > 0]
         timing = platoon_green_timing(windows, now, earliest_s, self.headway_time_s,
-                                      self.start_margin_s if whole else 0.0,
+                                      start_margin_s if whole else 0.0,
                                       -self.yellow_pass_s if whole else 0.0)
         if timing is None:              # no window reachable: aim at the last one, late
             g, r = windows[-1]
@@ -361,7 +366,18 @@ class PlatoonMethod(Method):
                 return False
             psnap, _ = formed
             ahead = self._predict_ahead(snap, lead)
-            sig = self._signal_window(snap, lead, ahead, [snap.vehicles[v] for v in psnap.vehicle_ids])
+            terminal = None
+            if not psnap.guided and self.opts["unguided_terminal_speed"] == "own":
+                # nobody to guide: eq. 13's v* is the guided HDVs' equilibrium; a plan to it only
+                # slowed lone CAVs from their own speed (+2 s in the CZ, +2.5 g per trip, flows)
+                own = previous.record.lead_speed_mps if previous is not None else float(lead.speed_mps)
+                terminal = min(max(self.coordinator.v_star, own), float(self.params.v_max_mps))
+            margin = self.start_margin_s
+            if margin is None:
+                margin = red_light_margin_s(self.coordinator.v_star if terminal is None else terminal,
+                                            self.params, snap.step_length_s)
+            sig = self._signal_window(snap, lead, ahead, [snap.vehicles[v] for v in psnap.vehicle_ids],
+                                      margin)
             if sig is None:
                 return False
             window, g, r, carried, tail_deadline = sig
@@ -386,12 +402,6 @@ class PlatoonMethod(Method):
             t_plan = snap.time_s + self._latency_estimate_s
             plan_psnap = (psnap if self._latency_estimate_s <= 0.0
                           else self._predicted_platoon(snap, psnap, ahead, t_plan))
-            terminal = None
-            if not psnap.guided and self.opts["unguided_terminal_speed"] == "own":
-                # nobody to guide: eq. 13's v* is the guided HDVs' equilibrium; a plan to it only
-                # slowed lone CAVs from their own speed (+2 s in the CZ, +2.5 g per trip, flows)
-                own = previous.record.lead_speed_mps if previous is not None else float(lead.speed_mps)
-                terminal = min(max(self.coordinator.v_star, own), float(self.params.v_max_mps))
             plan = self.coordinator.plan(plan_psnap, window, t_plan, warm_start=warm, ahead=ahead,
                                          terminal_speed_mps=terminal)
         except Exception as exc:  # noqa: BLE001 - planning should not raise; never into SUMO

@@ -12,7 +12,7 @@ from cloud_coordinator.dynamics import FUEL_MODELS
 from controller.errors import ConfigError
 from controller.methods.short_approaches import LONE_CAV_PLANS
 
-__all__ = ["PLATOON_DEFAULTS", "PLATOON_TIMINGS", "check_platoon_options"]
+__all__ = ["PLATOON_DEFAULTS", "PLATOON_TIMINGS", "RED_LIGHT_MARGIN", "check_platoon_options"]
 
 #: How the green window of a platoon is chosen (method option ``platoon_timing``):
 #: "whole" = the whole platoon crosses in it, cut where it cannot (docs/methods.md); "lead" = the
@@ -23,6 +23,11 @@ PLATOON_TIMINGS = ("whole", "lead")
 #: Terminal speed of a platoon without guided vehicles (option ``unguided_terminal_speed``): "own" =
 #: the lead's speed when the platoon forms (at least v*, at most v_max); "v_star" = eq. 13's v*.
 UNGUIDED_TERMINAL_SPEEDS = ("own", "v_star")
+
+
+#: ``green_start_margin_s`` value for the margin SUMO's red-light check needs at the plan's terminal
+#: speed (:func:`cloud_coordinator.timing.red_light_margin_s`)
+RED_LIGHT_MARGIN = "red_light"
 
 
 #: Largest fixed ``plan_latency_s`` accepted [s]: a plan computed for a state predicted further ahead
@@ -60,7 +65,7 @@ PLATOON_DEFAULTS: dict[str, Any] = {
     "ahead_keeps_speed": True,
     "ahead_accel_mps2": 2.5,
     "unguided_terminal_speed": "own",
-    "green_start_margin_s": 0.0,
+    "green_start_margin_s": "red_light",
     "predict_with_plant_p": False,
     "failsafes": True,
     "failsafe_margin_m": 0.5,
@@ -108,7 +113,6 @@ _OPTION_CHECKS: dict[str, tuple[str, float, bool]] = {
     "ahead_windows": ("bool", 0, False),
     "ahead_keeps_speed": ("bool", 0, False),
     "ahead_accel_mps2": ("positive", 0, False),
-    "green_start_margin_s": ("non_negative", 0, False),
     "predict_with_plant_p": ("bool", 0, False),
     "failsafes": ("bool", 0, False),
     "failsafe_margin_m": ("non_negative", 0, False),
@@ -158,6 +162,11 @@ def check_platoon_options(method: str, opts: Mapping[str, Any]) -> None:
         raise ConfigError(f"method {method!r}: option 'lone_cav_plans' must be "
                           + " or ".join(repr(c) for c in LONE_CAV_PLANS)
                           + f", got {opts['lone_cav_plans']!r}")
+    margin = opts["green_start_margin_s"]
+    if not (margin == RED_LIGHT_MARGIN or (isinstance(margin, (int, float)) and not isinstance(margin, bool)
+                                           and math.isfinite(margin) and margin >= 0)):
+        raise ConfigError(f"method {method!r}: option 'green_start_margin_s' must be a number >= 0 [s] "
+                          f"or \"{RED_LIGHT_MARGIN}\", got {margin!r}")
     lat = opts["plan_latency_s"]
     if not (lat == "measured" or (isinstance(lat, (int, float)) and not isinstance(lat, bool)
                                   and math.isfinite(lat) and 0 <= lat <= MAX_PLAN_LATENCY_S)):
