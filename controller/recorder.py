@@ -73,8 +73,6 @@ class VehicleRecord:
     """First step at or beyond ``exit_span_m`` past the stop line [s]; NaN while not reached."""
     oz_leg: "OzLeg | None" = None
     """The OZ steps before the CZ entry (set at the CZ entry; None if first seen in the CZ)."""
-    oz_leg_broken: bool = False
-    """The vehicle went unobserved between its OZ entry and its CZ entry: no approach figure."""
 
     @property
     def cz_travel_time_s(self) -> float:
@@ -103,7 +101,7 @@ class VehicleRecord:
         """Akcelik fuel from the OZ entry to ``exit_span_m`` past the stop line [mL]; NaN if the span was
         not driven or the OZ leg was not observed whole (after :meth:`Recorder.flush`)."""
         span = self.fuel_span_ml
-        if math.isnan(span) or self.oz_leg_broken:
+        if math.isnan(span) or (self.oz_leg is not None and self.oz_leg.broken):
             return math.nan
         return span + (self.oz_leg.fuel_ml if self.oz_leg is not None else 0.0)
 
@@ -214,8 +212,9 @@ class Recorder:
                     rec.cz_entry_s = t
                     leg = self._oz_legs.pop(vid, None)
                     if leg is not None:
+                        if t - leg.last_s > 1.5 * dt:     # unobserved right before the CZ entry
+                            leg.broken = True
                         rec.oz_leg = leg
-                        rec.oz_leg_broken = leg.broken or t - leg.last_s > 1.5 * dt
             rec.approach = v.approach
             cz_recs.append(rec)
             cz_v.append(v.speed_mps)
@@ -328,8 +327,8 @@ class Recorder:
     def flush(self) -> None:
         """Evaluate the buffered Akcelik fuel samples (done in batches: one numpy call per batch).
 
-        Call before reading ``fuel_cz_ml`` / ``cz_steps`` / ``fuel_span_ml`` / ``fuel_approach_ml`` mid-run; the plug-in calls it
-        at the end.
+        Call before reading ``fuel_cz_ml`` / ``cz_steps`` / ``fuel_span_ml`` / ``fuel_approach_ml``
+        mid-run; the plug-in calls it at the end.
         """
         if self._fuel_recs:
             rates = akcelik_fuel_rate(np.array(self._fuel_v), np.array(self._fuel_a), self.params)

@@ -261,7 +261,7 @@ def test_recorder_approach_is_nan_after_leaving_the_oz_and_coming_back():
     rec.update(_snap(5.0, [_veh("a", OZ, 40.0, 8.0, 0.0)]))
     rec.update(_snap(6.0, [_veh("a", CZ, 30.0, 8.0, 0.0)]))
     r = rec.records["a"]
-    assert r.oz_leg is not None and r.oz_leg_broken
+    assert r.oz_leg is not None and r.oz_leg.broken and math.isnan(r.fuel_approach_ml)
 
 
 def test_recorder_span_is_nan_when_the_route_ends_first_or_a_step_is_missing():

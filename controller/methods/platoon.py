@@ -359,6 +359,17 @@ class PlatoonMethod(Method):
             return PlatoonSnapshot(kept[0], kept[1:-1], kept[-1])
         return PlatoonSnapshot(kept[0], kept[1:], None)
 
+    def _terminal_speed(self, psnap: PlatoonSnapshot, lead: "SnapshotVehicle",
+                        previous: _Active | None) -> float | None:
+        """The terminal speed of a platoon without guided vehicles under ``unguided_terminal_speed``
+        "own" [m/s]; None (eq. 13's v*) otherwise."""
+        if psnap.guided or self.opts["unguided_terminal_speed"] != "own":
+            return None
+        # nobody to guide: eq. 13's v* is the guided HDVs' equilibrium; a plan to it only
+        # slowed lone CAVs from their own speed (+2 s in the CZ, +2.5 g per trip, flows)
+        own = previous.record.lead_speed_mps if previous is not None else float(lead.speed_mps)
+        return min(max(self.coordinator.v_star, own), float(self.params.v_max_mps))
+
     def _plan(self, snap: "Snapshot", lead: "SnapshotVehicle", previous: _Active | None) -> bool:
         try:
             formed = self._form(snap, lead)
@@ -366,14 +377,11 @@ class PlatoonMethod(Method):
                 return False
             psnap, _ = formed
             ahead = self._predict_ahead(snap, lead)
-            terminal = None
-            if not psnap.guided and self.opts["unguided_terminal_speed"] == "own":
-                # nobody to guide: eq. 13's v* is the guided HDVs' equilibrium; a plan to it only
-                # slowed lone CAVs from their own speed (+2 s in the CZ, +2.5 g per trip, flows)
-                own = previous.record.lead_speed_mps if previous is not None else float(lead.speed_mps)
-                terminal = min(max(self.coordinator.v_star, own), float(self.params.v_max_mps))
             margin = self.start_margin_s
             if margin is None:
+                # at the terminal speed of the platoon as formed (a cut below may leave its lead alone,
+                # to be planned to its own speed: then this margin is the one of v*)
+                terminal = self._terminal_speed(psnap, lead, previous)
                 margin = red_light_margin_s(self.coordinator.v_star if terminal is None else terminal,
                                             self.params, snap.step_length_s)
             sig = self._signal_window(snap, lead, ahead, [snap.vehicles[v] for v in psnap.vehicle_ids],
@@ -402,6 +410,7 @@ class PlatoonMethod(Method):
             t_plan = snap.time_s + self._latency_estimate_s
             plan_psnap = (psnap if self._latency_estimate_s <= 0.0
                           else self._predicted_platoon(snap, psnap, ahead, t_plan))
+            terminal = self._terminal_speed(psnap, lead, previous)
             plan = self.coordinator.plan(plan_psnap, window, t_plan, warm_start=warm, ahead=ahead,
                                          terminal_speed_mps=terminal)
         except Exception as exc:  # noqa: BLE001 - planning should not raise; never into SUMO
