@@ -26,7 +26,7 @@ class ImpossibleWindow(OnePlusNPlusOne):
 
     name = "test-impossible"
 
-    def _signal_window(self, snap, lead, ahead, members):
+    def _signal_window(self, snap, lead, ahead, members, start_margin_s=0.0):
         now = snap.time_s
         g, r = now + 1.0, now + 3.0
         return SignalWindow(g, r, None), g, r, len(members), r
