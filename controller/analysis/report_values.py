@@ -280,6 +280,7 @@ def run_values(run: Run, phases: Sequence[GreenPhase] | None = None) -> dict[str
     rows = run.vehicles
     passed = _passed(rows)
     spanned = _spanned(passed)
+    approached = _spanned(passed, APPROACH)
     completed = [r for r in rows if is_number(r["completed"]) and r["completed"] > 0]
     if phases is None:
         phases = green_phases(run)[0]
@@ -309,8 +310,8 @@ def run_values(run: Run, phases: Sequence[GreenPhase] | None = None) -> dict[str
         "fuel_akcelik_span_ml": _mean(r["fuel_akcelik_span_ml"] for r in spanned),
         "span_travel_time_s": _mean(r["span_travel_time_s"] for r in spanned),
         "span_vehicles_n": len(spanned) if spanned or any("fuel_akcelik_span_ml" in r for r in rows) else None,
-        "fuel_akcelik_approach_ml": _mean(r["fuel_akcelik_approach_ml"] for r in _spanned(passed, APPROACH)),
-        "approach_travel_time_s": _mean(r["approach_travel_time_s"] for r in _spanned(passed, APPROACH)),
+        "fuel_akcelik_approach_ml": _mean(r[APPROACH] for r in approached),
+        "approach_travel_time_s": _mean(r["approach_travel_time_s"] for r in approached),
         "fuel_sumo_mg": _mean(r["fuel_sumo_mg"] for r in completed),
         "fuel_sumo_g_per_km": hbefa_g_per_km(completed),
         "passed_per_green_max_veh": max(counts) if counts else None,
