@@ -149,7 +149,9 @@ def test_min_guided_above_max_guided_is_refused_at_start():
 
 
 def test_gap_time_zero_is_allowed_and_reaches_the_method():
-    assert create_method("1+n+1", Params(), {"ahead_gap_time_s": 0}).ahead_gap_time_s == 0.0
+    assert create_method("1+n+1", Params(), {"ahead_gap_time_s": 0}).timing.ahead_gap_time_s == 0.0
+    # null: no fixed gap time, SUMO's safe gap at v* behind the vehicle ahead
+    assert create_method("1+n+1", Params()).timing.ahead_gap_time_s is None
 
 
 def test_default_guidance_range_follows_h_c():

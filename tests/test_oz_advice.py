@@ -88,7 +88,7 @@ def test_a_vehicle_ahead_faster_than_v_star_is_predicted_to_keep_its_speed():
     speeds = {}
     for keep in (True, False):
         method = create_method("1+n+1", Params(), {"ahead_keeps_speed": keep})
-        traj = method._predict_vehicle(snap, ahead, None, None)     # no signal known: green now
+        traj = method.predictor.vehicle(snap, ahead, None, None)     # no signal known: green now
         speeds[keep] = float(traj.at(110.0)[1])
     v_star = create_method("1+n+1", Params()).coordinator.v_star
     assert speeds[True] == pytest.approx(14.0, abs=0.05)
@@ -102,7 +102,7 @@ def test_a_queued_vehicle_ahead_is_predicted_to_leave_at_the_measured_accelerati
     x = {}
     for accel in (1.0, 2.5):
         method = create_method("1+n+1", Params(), {"ahead_accel_mps2": accel})
-        x[accel] = float(method._predict_vehicle(snap, queued, None, None).at(4.0)[0])
+        x[accel] = float(method.predictor.vehicle(snap, queued, None, None).at(4.0)[0])
     # x = -5 + a t^2 / 2 (both still below v* at 4 s)
     assert x[2.5] == pytest.approx(-5.0 + 0.5 * 2.5 * 16.0, abs=0.6)
     assert x[1.0] == pytest.approx(-5.0 + 0.5 * 1.0 * 16.0, abs=0.6)

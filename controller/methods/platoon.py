@@ -5,23 +5,23 @@ it forms a platoon when a lead CAV is in a CZ, plans it from the signal and the 
 follows the plan with ``setSpeed`` (SUMO's checks on), re-plans, ends it when the lead leaves the CZ,
 and falls back to SUMO's car-following model when a plan fails. The steps, the options and the
 recording of planning problems: docs/methods.md.
+
+Its rooms: the timing rules (green window, cut, terminal speed) in :mod:`.platoon_timing`, the
+predictions of the vehicles on an approach in :mod:`.prediction`, each step's commands and SUMO's
+overrides of them in :mod:`.plan_following`, the per-platoon records in :mod:`.platoon_records`, the
+options in :mod:`.platoon_options`, the OZ advice in :mod:`.approach_advice` and the short approaches'
+rules in :mod:`.short_approaches`.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import statistics
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, Mapping
 
-import numpy as np
-
-from cloud_coordinator import AheadTrajectory, Coordinator, SignalWindow, form_platoons
-from cloud_coordinator.platoon import PlatoonSnapshot
-from cloud_coordinator.timing import platoon_green_timing, red_light_margin_s
+from cloud_coordinator import AheadTrajectory, Coordinator, form_platoons
 from cloud_coordinator.coordinator import CoordinatorOptions, Plan
-from cloud_coordinator.approach import earliest_arrival_s
 from cloud_coordinator.interrupts import raise_if_interrupted
 from cloud_coordinator.models import ov_backward_free, ov_forward_free
 from cloud_coordinator.ocp import OcpOptions
@@ -29,16 +29,15 @@ from cloud_coordinator.problems import ProblemRecorder
 from cloud_coordinator.solvers import SolverOptions
 from cloud_coordinator.platoon import GUIDANCE_MARGIN_M, PlanVehicle
 
-from controller.blov import blov_speed_commands
 from controller.methods.approach_advice import ApproachAdvisor
 from controller.errors import ConfigError
 from controller.methods.base import Method, register_method
-from controller.methods.failsafes import FAILSAFES, apply_failsafes
 from controller.methods.platoon_options import PLATOON_DEFAULTS, RED_LIGHT_MARGIN, check_platoon_options
-from controller.methods.platoon_records import ActivePlatoon as _Active, PlatoonRecord, record_row
+from controller.methods.plan_following import PlanFollower
+from controller.methods.platoon_records import ActivePlatoon as _Active, PlatoonRecord, records_summary
+from controller.methods.platoon_timing import PlatoonTiming, WindowChoice
 from controller.methods.short_approaches import StorageGuard, first_plan_wait_s
-from controller.methods.prediction import (arrival_time, clear_time, free_vehicle_prediction, green_to_use,
-                                          plan_arrays, plan_state_at)
+from controller.methods.prediction import ApproachPredictor, plan_state_at
 from controller.snapshot import CAV, CZ, MZ
 
 if TYPE_CHECKING:
@@ -54,9 +53,6 @@ PROBLEMS_FILE = "plan_problems.jsonl"
 
 #: wall-clock budget of a plan [s] when the option ``time_budget_s`` is null: in effect none
 NO_TIME_BUDGET_S = 1e6
-
-#: actuator source tag of BLOV commands for guided CAVs
-GUIDED_CAV_SOURCE = "blov_guided_cav"
 
 #: sumo-gui colours (RGBA) of the platoon roles, with ``colour_roles`` (``--gui`` runs)
 ROLE_COLOURS: dict[str, tuple[int, int, int, int]] = {
@@ -111,24 +107,22 @@ class PlatoonMethod(Method):
         """BLOV's free speed (2p - 1) v_max [m/s]: no guided vehicle approaches faster."""
         self.headway_time_s = self.coordinator.d_star / self.coordinator.v_star
         """Equilibrium headway time d*/v* [s]: members of a platoon cross this far apart."""
-        gap_time = opts["ahead_gap_time_s"]
-        self.ahead_gap_time_s = self.headway_time_s if gap_time is None else float(gap_time)
         self.yellow_pass_s = self.coordinator.v_star / (2.0 * abs(float(params.a_min_mps2)))
         """A member may still cross this long after its green ends [s]: at v* it is within its
         comfortable stopping distance v*^2 / 2b of the line at the yellow's onset, so SUMO lets it
         pass (0.98 s with Table 1). Measured: one headway d*/v* (1.87 s) instead carried members
         that SUMO then stopped at the yellow."""
         margin = opts["green_start_margin_s"]
-        self.start_margin_s: float | None = None if margin == RED_LIGHT_MARGIN else float(margin)
-        """The lead reaches the line no sooner than this after its green starts [s]; None: the
-        red-light margin at the plan's terminal speed (:func:`red_light_margin_s`)."""
+        self.timing = PlatoonTiming(params, self.coordinator_method, opts, self.coordinator.v_star,
+                                    self.headway_time_s, self.guided_free_speed, self.yellow_pass_s,
+                                    None if margin == RED_LIGHT_MARGIN else float(margin))
+        """The timing rules: green window, cut, terminal speed (:mod:`.platoon_timing`)."""
+        self.predictor = ApproachPredictor(params, opts, self.coordinator.v_star,
+                                           self.coordinator.options.max_horizon_s, self.yellow_pass_s,
+                                           self._following_plan, self._signal_info)
+        """Predictions of the vehicles on an approach (:class:`.prediction.ApproachPredictor`)."""
         self._actuator: "Actuator | None" = None
         self._tails: dict[str, PlatoonRecord] = {}
-        self._cut_from: dict[str, float] = {}
-        """Members left out of a platoon by a cut, with the end of the green they were cut from [s]."""
-        self._lead_again_until: dict[str, float] = {}
-        """Trailing CAVs of ended platoons that may lead the vehicles behind them, with the end of the
-        green their platoon carried them in [s]."""
         """Last members of ended platoons, until they cross (their crossing time is recorded)."""
         self.active: dict[str, _Active] = {}          # lead id -> platoon
         self.member_of: dict[str, str] = {}           # vehicle id -> lead id of its platoon
@@ -138,17 +132,15 @@ class PlatoonMethod(Method):
                        "missed_window_replans": 0, "trailing_lost": 0, "lead_lost": 0,
                        "members_left": 0, "replans_skipped": 0, "platoons_cut": 0,
                        "failsafe_replans": 0, "rescue_solves": 0, "rescued_plans": 0}
-        self.failsafe_counts: dict[str, int] = {name: 0 for name in FAILSAFES}
-        """Commands of planned CAVs that each failsafe changed."""
-        self.planned_commands = 0
-        """Commands of planned CAVs (lead and trailing), with or without a failsafe."""
+        self.follower = PlanFollower(params, self.name, bool(opts["failsafes"]),
+                                     float(opts["failsafe_margin_m"]))
+        """Each step's commands of the following platoons (:mod:`.plan_following`)."""
         self.replan_triggers: dict[str, int] = {}
         """Event-triggered mode: why each periodic check re-planned (members, position, speed)."""
         self.fallback_reasons: dict[str, int] = {}
         self.build_ms_total = 0.0      # wall time spent building OCPs and solvers [ms]
         self.problem_recorder = (ProblemRecorder(self.coordinator) if opts["record_problems"]
                                  else None)
-        self._blov_params = params
         latency = opts["plan_latency_s"]
         self.measured_latency = latency == "measured"
         """``plan_latency_s`` "measured": a plan takes the solver's wall time (times
@@ -156,8 +148,6 @@ class PlatoonMethod(Method):
         self.fixed_latency_s = 0.0 if self.measured_latency else float(latency)
         self._latency_estimate_s = self.fixed_latency_s
         """The latency the next plan is computed for: the fixed one, or the last measured."""
-        self._commanded: dict[str, tuple[_Active, Plan, float, bool]] = {}
-        """CAVs commanded last step: (platoon, plan, command sent, a failsafe changed it)."""
         self._to_release: set[str] = set()
         """CAVs of a platoon whose re-plan fell back: handed back to SUMO at the next commands."""
         self.advisor = (ApproachAdvisor(params, self.headway_time_s, self.guided_free_speed,
@@ -182,74 +172,15 @@ class PlatoonMethod(Method):
         return PlanVehicle(v.id, v.kind, -float(v.dist_to_stop_m), max(0.0, float(v.speed_mps)),
                            float(v.accel_mps2))
 
-    def _predict_ahead(self, snap: "Snapshot", lead: "SnapshotVehicle") -> AheadTrajectory | None:
-        """Predicted trajectory of the vehicle directly ahead of the lead on its approach.
-
-        From its own platoon's plan when one covers it (planned CAV or predicted guided vehicle);
-        otherwise :func:`~controller.methods.prediction.free_vehicle_prediction` towards v*, held at the line until its green
-        and queued behind the prediction of the vehicle ahead of it (predicted the same way,
-        from the stop line back: a queue at the red is predicted as a queue).
-        """
-        chain = [v for v in snap.approach_vehicles(lead.approach)
-                 if v.dist_to_stop_m < lead.dist_to_stop_m - 1e-6]   # nearest the line first
-        predicted: AheadTrajectory | None = None
-        previous = None
-        for v in chain:
-            predicted = self._predict_vehicle(snap, v, predicted,
-                                              None if previous is None else previous.length_m)
-            previous = v
-        return predicted
-
-    def _predict_vehicle(self, snap: "Snapshot", vehicle: "SnapshotVehicle",
-                         leader: AheadTrajectory | None, leader_length_m: float | None
-                         ) -> AheadTrajectory:
-        owner = self.member_of.get(vehicle.id)
+    def _following_plan(self, vehicle_id: str) -> Plan | None:
+        """The plan that covers a vehicle: its platoon's, while the platoon follows it."""
+        owner = self.member_of.get(vehicle_id)
         if owner is not None and owner in self.active and self.active[owner].following:
-            plan = self.active[owner].plan
-            arrays = plan_arrays(plan, vehicle.id)
-            if arrays is not None:
-                return AheadTrajectory(vehicle.id, plan.t_grid, arrays[0],
-                                       np.maximum(arrays[1], 0.0), vehicle.length_m)
-        info = self.context.signal_windows(vehicle.id) if self.context is not None else None
-        if info is None or not info.windows:
-            green = snap.time_s
-        elif self.opts["ahead_windows"]:
-            green = green_to_use(list(info.windows), snap.time_s, float(vehicle.dist_to_stop_m),
-                                  float(vehicle.speed_mps), self.coordinator.v_star,
-                                  float(self.params.a_max_mps2), self.yellow_pass_s)
-        else:
-            green = info.windows[0][0]
-        spacing = (leader_length_m or 0.0) + float(vehicle.min_gap_m)
-        target = self.coordinator.v_star
-        if self.opts["ahead_keeps_speed"]:
-            # a vehicle cruising faster than v* keeps its speed (SUMO drives it at its own desired
-            # speed); predicted towards v*, it held the leads behind it back
-            target = min(max(target, float(vehicle.speed_mps)), float(self.params.v_max_mps))
-        t, x, v = free_vehicle_prediction(snap.time_s, -float(vehicle.dist_to_stop_m),
-                                           float(vehicle.speed_mps), green, target,
-                                           self.coordinator.options.max_horizon_s,
-                                           accel=float(self.opts["ahead_accel_mps2"]),
-                                           leader=leader, spacing_m=max(spacing, 1.0))
-        return AheadTrajectory(vehicle.id, t, x, v, vehicle.length_m)
+            return self.active[owner].plan
+        return None
 
-    def _predicted_platoon(self, snap: "Snapshot", psnap: PlatoonSnapshot, ahead: AheadTrajectory | None,
-                           t_s: float) -> PlatoonSnapshot:
-        """The platoon's state predicted for ``t_s`` (a plan's request time plus its latency): each
-        member by its platoon's current plan when one covers it, else by the free-vehicle prediction
-        queued behind the prediction of the vehicle ahead of it (:meth:`_predict_vehicle`)."""
-        leader, leader_length = ahead, (None if ahead is None else ahead.length_m)
-        out: list[PlanVehicle] = []
-        for pv in psnap.vehicles:
-            v = snap.vehicles[pv.vehicle_id]
-            traj = self._predict_vehicle(snap, v, leader, leader_length)
-            x, speed = traj.at(t_s)
-            x = float(np.ravel(x)[0])
-            if out:                      # keep the order front to back
-                x = min(x, out[-1].position_m - float(leader_length or v.length_m))
-            out.append(PlanVehicle(pv.vehicle_id, pv.kind, x, max(0.0, float(np.ravel(speed)[0])), 0.0))
-            leader, leader_length = traj, v.length_m
-        guided = out[1:-1] if psnap.trailing is not None else out[1:]
-        return PlatoonSnapshot(out[0], tuple(guided), out[-1] if psnap.trailing is not None else None)
+    def _signal_info(self, vehicle_id: str):
+        return self.context.signal_windows(vehicle_id) if self.context is not None else None
 
     def _form(self, snap: "Snapshot", lead: "SnapshotVehicle") -> tuple[Any, list[str]] | None:
         lane = [v for v in snap.approach_vehicles(lead.approach)
@@ -275,100 +206,11 @@ class PlatoonMethod(Method):
             return None
         return psnaps[0], [v.id for v in lane]
 
-    def _earliest_arrival_s(self, lead: "SnapshotVehicle", cap: float | None = None) -> float:
-        """Shortest time [s] for a vehicle to reach the stop line: full a_max up to ``cap`` (default
-        the eq. 22 cap, for a controlled CAV).
-
-        Eq. 22 only bounds the average speed; from a low speed a short window can still be out of
-        reach with a_max, which would make the OCP's terminal constraint infeasible.
-        """
-        prm = self.params
-        if cap is None:
-            cap = min(prm.v_max_mps, 0.5 * (prm.v_max_mps + self.coordinator.v_star))
-        return earliest_arrival_s(float(lead.dist_to_stop_m), float(lead.speed_mps), cap, prm.a_max_mps2)
-
     def _signal_window(self, snap: "Snapshot", lead: "SnapshotVehicle", ahead: AheadTrajectory | None,
-                       members: "list[SnapshotVehicle]", start_margin_s: float = 0.0
-                       ) -> tuple[SignalWindow, float, float, int, float] | None:
-        """(eq. 22 window, its start and end, members carried, tail deadline) for the platoon.
-        ``start_margin_s``: the lead reaches the line no sooner than this after a green that has not
-        started yet (``green_start_margin_s``, with "whole" timing).
-
-        ``platoon_timing`` "whole": :func:`cloud_coordinator.timing.platoon_green_timing` (the lead
-        arrives early enough for the last member to clear the green; a green that cannot take the
-        whole platoon takes what fits; docs/methods.md). "lead": the first green ending after the
-        lead's earliest arrival, whatever the platoon behind it.
-        """
-        info = self.context.signal_windows(lead.id) if self.context is not None else None
-        if info is None or not info.windows:
-            return None
-        now = snap.time_s
-        earliest = now + self._earliest_arrival_s(lead)
-        if ahead is not None:
-            if self.opts["ahead_gap_time_s"] is None:
-                # arrive at v* no sooner than SUMO's safe gap behind the vehicle ahead allows
-                earliest = max(earliest, clear_time(ahead, self.coordinator.v_star, self.params))
-            else:
-                arrival = arrival_time(ahead.t_s, ahead.position_m, ahead.speed_mps)
-                earliest = max(earliest, arrival + self.ahead_gap_time_s)
-        windows = list(info.windows)
-        after = self._cut_from.get(lead.id)
-        if after is not None:
-            # the rest of a cut platoon waits for a green after the one it was cut from
-            windows = [w for w in windows if w[0] >= after - 1e-6]
-            if not windows:
-                return None
-        until = self._lead_again_until.get(lead.id)
-        if until is not None:
-            # a trailing CAV leading again keeps the green its platoon carried it in
-            windows = [w for w in windows if w[0] < until]
-            if not windows:
-                return None
-        whole = self.opts["platoon_timing"] == "whole"
-        # a member cannot arrive before its own fastest approach: a controlled CAV up to the eq. 22 cap,
-        # a guided vehicle up to BLOV's free speed (2p - 1) v_max
-        earliest_s = [earliest] + [
-            now + self._earliest_arrival_s(v, None if k == len(members) - 1 and v.kind == CAV
-                                           and self.coordinator_method == "1+n+1" else self.guided_free_speed)
-            for k, v in enumerate(members) if k > 0]
-        timing = platoon_green_timing(windows, now, earliest_s, self.headway_time_s,
-                                      start_margin_s if whole else 0.0,
-                                      -self.yellow_pass_s if whole else 0.0)
-        if timing is None:              # no window reachable: aim at the last one, late
-            g, r = windows[-1]
-            g, r, carried, deadline = max(g, earliest), max(r, earliest + 1.0), len(members), math.nan
-        elif whole:
-            g, r, carried = timing.lead_earliest_s, timing.lead_latest_s, timing.members
-            deadline = timing.tail_deadline_s
-        else:
-            g, r, carried, deadline = timing.lead_earliest_s, timing.red_start_s, len(members), math.nan
-        if g <= now + 1e-9:
-            # green now: SignalWindow wants the red start first and the next green after it
-            nxt = [w for w in windows if w[0] > r]
-            next_green = nxt[0][0] if nxt else r + (info.cycle_s or 60.0) / 2
-            window = SignalWindow(next_green, r, info.cycle_s)
-        else:
-            window = SignalWindow(g, r, info.cycle_s)
-        return window, g, r, carried, deadline
-
-    def _cut(self, psnap: PlatoonSnapshot, carried: int) -> PlatoonSnapshot:
-        """The first ``carried`` members of a platoon (green-capacity split); a CAV that ends the
-        cut part is its trailing CAV (1+n+1)."""
-        kept = psnap.vehicles[:carried]
-        if self.coordinator_method == "1+n+1" and len(kept) >= 2 and kept[-1].is_cav:
-            return PlatoonSnapshot(kept[0], kept[1:-1], kept[-1])
-        return PlatoonSnapshot(kept[0], kept[1:], None)
-
-    def _terminal_speed(self, psnap: PlatoonSnapshot, lead: "SnapshotVehicle",
-                        previous: _Active | None) -> float | None:
-        """The terminal speed of a platoon without guided vehicles under ``unguided_terminal_speed``
-        "own" [m/s]; None (eq. 13's v*) otherwise."""
-        if psnap.guided or self.opts["unguided_terminal_speed"] != "own":
-            return None
-        # nobody to guide: eq. 13's v* is the guided HDVs' equilibrium; a plan to it only
-        # slowed lone CAVs from their own speed (+2 s in the CZ, +2.5 g per trip, flows)
-        own = previous.record.lead_speed_mps if previous is not None else float(lead.speed_mps)
-        return min(max(self.coordinator.v_star, own), float(self.params.v_max_mps))
+                       members: "list[SnapshotVehicle]", start_margin_s: float = 0.0) -> WindowChoice | None:
+        """The platoon's green window (:meth:`PlatoonTiming.window`) from the lead's signal."""
+        return self.timing.window(snap.time_s, lead, ahead, members, self._signal_info(lead.id),
+                                  start_margin_s)
 
     def _plan(self, snap: "Snapshot", lead: "SnapshotVehicle", previous: _Active | None) -> bool:
         try:
@@ -376,26 +218,24 @@ class PlatoonMethod(Method):
             if formed is None:
                 return False
             psnap, _ = formed
-            ahead = self._predict_ahead(snap, lead)
-            margin = self.start_margin_s
-            if margin is None:
-                # at the terminal speed of the platoon as formed (a cut below may leave its lead alone,
-                # to be planned to its own speed: then this margin is the one of v*)
-                terminal = self._terminal_speed(psnap, lead, previous)
-                margin = red_light_margin_s(self.coordinator.v_star if terminal is None else terminal,
-                                            self.params, snap.step_length_s)
+            ahead = self.predictor.ahead(snap, lead)
+            # the lead's own speed: the terminal speed of a platoon without guided vehicles
+            own_speed = previous.record.lead_speed_mps if previous is not None else float(lead.speed_mps)
+            # the margin at the terminal speed of the platoon as formed (a cut below may leave its lead
+            # alone, to be planned to its own speed: then this margin is the one of v*)
+            margin = self.timing.start_margin_for(self.timing.terminal_speed(psnap, own_speed),
+                                                  snap.step_length_s)
             sig = self._signal_window(snap, lead, ahead, [snap.vehicles[v] for v in psnap.vehicle_ids],
                                       margin)
             if sig is None:
                 return False
             window, g, r, carried, tail_deadline = sig
             members_cut = len(psnap.vehicles) - carried
-            if lead.id in self._lead_again_until and carried < 2:
+            if self.timing.leads_again(lead.id) and carried < 2:
                 return False            # nobody behind it fits into its green: nothing to lead
             if members_cut > 0:
-                for vid in psnap.vehicle_ids[carried:]:
-                    self._cut_from[vid] = tail_deadline
-                psnap = self._cut(psnap, carried)
+                self.timing.note_cut(psnap.vehicle_ids[carried:], tail_deadline)
+                psnap = self.timing.cut(psnap, carried)
             if previous is None:
                 wait, lone = first_plan_wait_s(self._zone_spec.get(lead.approach), float(lead.dist_to_stop_m),
                                                not psnap.guided and psnap.trailing is None, self.max_gap_m,
@@ -409,8 +249,8 @@ class PlatoonMethod(Method):
             warm = previous.plan.warm_start if previous is not None and previous.following else None
             t_plan = snap.time_s + self._latency_estimate_s
             plan_psnap = (psnap if self._latency_estimate_s <= 0.0
-                          else self._predicted_platoon(snap, psnap, ahead, t_plan))
-            terminal = self._terminal_speed(psnap, lead, previous)
+                          else self.predictor.platoon_at(snap, psnap, ahead, t_plan))
+            terminal = self.timing.terminal_speed(psnap, own_speed)
             plan = self.coordinator.plan(plan_psnap, window, t_plan, warm_start=warm, ahead=ahead,
                                          terminal_speed_mps=terminal)
         except Exception as exc:  # noqa: BLE001 - planning should not raise; never into SUMO
@@ -453,22 +293,13 @@ class PlatoonMethod(Method):
         rec.tail_id, rec.tail_deadline_s, rec.members_cut = ids[-1], float(tail_deadline), members_cut
         if members_cut:
             self.counts["platoons_cut"] += 1
-        rec.plans += 1
         if self.measured_latency:
             latency = float(self.opts["plan_latency_scale"]) * max(0.0, float(d.wall_time_s))
             self._latency_estimate_s = latency
         else:
             latency = self.fixed_latency_s
-        rec.plan_latency_s.append(round(latency, 6))
+        rec.note_plan(plan, latency)
         self.build_ms_total += 1000.0 * d.build_time_s
-        if d.iterations >= 0:          # a solve ran (not a fallback decided before solving)
-            rec.solve_ms.append(round(1000.0 * d.wall_time_s, 3))
-            rec.iterations.append(int(d.iterations))
-        if d.violations:
-            rec.max_soft_violation = max(rec.max_soft_violation, max(d.violations.values()))
-        if not plan.fallback:
-            rec.max_control_variation_mps2 = max(rec.max_control_variation_mps2,
-                                                 round(plan.control_variation_mps2, 4))
         # the trailing CAV of a 1+n platoon is not controlled and stays free to lead its own
         members = (lead.id, *guided) + ((trailing,) if trailing else ())
         replan = self.opts["replan_period_s"]
@@ -589,7 +420,7 @@ class PlatoonMethod(Method):
         self.led.update(act.record.guided_ids)
         if act.trailing_id:
             if self.opts["members_lead_again"] and math.isfinite(act.record.tail_deadline_s):
-                self._lead_again_until[act.trailing_id] = act.record.tail_deadline_s
+                self.timing.lead_again_until[act.trailing_id] = act.record.tail_deadline_s
             else:
                 self.led.add(act.trailing_id)
 
@@ -599,10 +430,9 @@ class PlatoonMethod(Method):
         vehicles = snap.vehicles
         self._actuator = actuator
         for vid in snap.arrived:
-            self._cut_from.pop(vid, None)
-            self._lead_again_until.pop(vid, None)
+            self.timing.forget(vid)
             self._retry_first_plan_s.pop(vid, None)
-        self._track(snap, actuator)
+        self.follower.track(snap, actuator)
         self._track_tails(snap)
         if self.storage is not None:
             self.storage.observe(snap)
@@ -692,44 +522,9 @@ class PlatoonMethod(Method):
         self._to_release = set()
         if self.advisor is not None and self.context is not None:
             self.advisor.step(snap, self.context.signal_windows, actuator, self.member_of)
-        t_next = t + snap.step_length_s
-        source = self.name
-        failsafes = bool(self.opts["failsafes"])
-        margin = float(self.opts["failsafe_margin_m"])
         for act in self.active.values():
-            if not act.following:
-                continue
-            plan = act.plan
-            if t_next < act.apply_at_s - 1e-9:
-                # the plan is still being computed (plan_latency_s): the CAVs keep the previous
-                # plan, or SUMO's model when there was none
-                plan = act.previous_plan
-            acted = False
-            for vid in (act.lead_id, act.trailing_id):
-                if vid is None or vid not in vehicles or plan is None or vid not in plan.controlled_ids:
-                    continue
-                planned = max(0.0, plan.commanded_speed(vid, t_next))
-                speed, name = planned, None
-                if failsafes:
-                    speed, name = apply_failsafes(planned, vehicles[vid], snap, self.params, margin)
-                    if name is not None:
-                        log.debug("t=%.1f platoon %s: failsafe %s changed %s's command %.2f -> %.2f m/s "
-                                  "(leader %s)", t, act.lead_id, name, vid, planned, speed,
-                                  vehicles[vid].leader_id)
-                        acted = True
-                        self.failsafe_counts[name] += 1
-                        if vid == act.lead_id:
-                            act.record.lead_failsafe_steps += 1
-                        else:
-                            act.record.trailing_failsafe_steps += 1
-                self.planned_commands += 1
-                actuator.command_speed(vid, speed, source)
-                self._commanded[vid] = (act, plan, speed, name is not None)
-            if not acted:
-                act.failsafe_since_s = None
-            elif act.failsafe_since_s is None:
-                act.failsafe_since_s = t
-            self._guided_cav_commands(snap, act, actuator)
+            if act.following:
+                self.follower.command(snap, act, actuator)
 
     def _track_tails(self, snap: "Snapshot") -> None:
         """Record when the last members of ended platoons cross the stop line."""
@@ -741,36 +536,6 @@ class PlatoonMethod(Method):
                 del self._tails[vid]          # left the observed area without a crossing seen
             elif v.zone == MZ or not v.dist_to_stop_m > 0:
                 self._tails.pop(vid).tail_cross_s = snap.time_s
-
-    def _guided_cav_commands(self, snap: "Snapshot", act: _Active, actuator: "Actuator") -> None:
-        ids = [g for g in act.guided_ids if g in snap.vehicles and snap.vehicles[g].kind == CAV
-               and snap.vehicles[g].zone == CZ]
-        if not ids:
-            return
-        vs = [snap.vehicles[g] for g in ids]
-        _acc, cmd = blov_speed_commands(np.array([v.speed_mps for v in vs]),
-                                        np.array([v.headway_front_m for v in vs]),
-                                        np.array([v.headway_back_m for v in vs]),
-                                        self._blov_params, snap.step_length_s)
-        actuator.command_speeds(ids, cmd.tolist(), GUIDED_CAV_SOURCE)
-
-    def _track(self, snap: "Snapshot", actuator: "Actuator") -> None:
-        """|SUMO speed - plan speed| of the CAVs commanded last step whose command SUMO kept."""
-        overridden = actuator.last_overridden
-        for vid, (act, plan, commanded, failsafed) in self._commanded.items():
-            v = snap.vehicles.get(vid)
-            if v is None:
-                continue
-            if vid in overridden:
-                if vid == act.lead_id:
-                    act.record.lead_overrides += 1
-                else:
-                    act.record.trailing_overrides += 1
-                act.record.override_deficit_mps.append(commanded - v.speed_mps)
-                continue
-            if not failsafed:
-                act.record.plan_speed_error_mps.append(abs(v.speed_mps - plan.commanded_speed(vid, snap.time_s)))
-        self._commanded = {}
 
     def on_start(self, context) -> None:
         super().on_start(context)
@@ -792,13 +557,7 @@ class PlatoonMethod(Method):
             log.info("wrote %d plan problems to %s", len(self.problem_recorder.problems), path)
         for act in list(self.active.values()):
             act.record.end_reason = act.record.end_reason or "run_ended"
-        solve_ms = [s for r in self.records for s in r.solve_ms]
-        latencies = [x for r in self.records for x in r.plan_latency_s]
-        deficits = [d for r in self.records for d in r.override_deficit_mps]
-        iters = [i for r in self.records for i in r.iterations if i >= 0]
-        arrived = [r.arrived_in_window for r in self.records if r.arrived_in_window is not None]
-        tails = [r.tail_in_green for r in self.records if r.tail_in_green is not None]
-        rows = [record_row(r) for r in self.records]
+        summary = records_summary(self.records)
         return {
             **self.counts,
             "fallback_reasons": dict(sorted(self.fallback_reasons.items())),
@@ -806,27 +565,19 @@ class PlatoonMethod(Method):
             "replan_tolerance_m": self.opts["replan_tolerance_m"],
             "replan_tolerance_mps": self.opts["replan_tolerance_mps"],
             "replan_triggers": dict(sorted(self.replan_triggers.items())),
-            "solve_ms_median": round(statistics.median(solve_ms), 3) if solve_ms else None,
-            "solve_ms_max": round(max(solve_ms), 3) if solve_ms else None,
-            "solve_ms_total": round(sum(solve_ms), 3),
+            **{k: summary[k] for k in ("solve_ms_median", "solve_ms_max", "solve_ms_total")},
             "build_ms_total": round(self.build_ms_total, 3),
             "solvers_built": len(self.coordinator.cached_structures) + self.coordinator.solvers_dropped,
             "solvers_dropped": self.coordinator.solvers_dropped,
-            "iterations_median": statistics.median(iters) if iters else None,
-            "leads_arrived_in_window": sum(bool(a) for a in arrived),
-            "leads_arrived": len(arrived),
-            "tails_crossed_in_green": sum(bool(a) for a in tails),
-            "tails_crossed": len(tails),
+            **{k: summary[k] for k in ("iterations_median", "leads_arrived_in_window", "leads_arrived",
+                                       "tails_crossed_in_green", "tails_crossed")},
             "platoon_timing": self.opts["platoon_timing"],
             "plan_latency_s": self.opts["plan_latency_s"],
-            "plan_latency_median_s": (round(statistics.median(latencies), 6) if latencies else None),
-            "plan_latency_max_s": round(max(latencies), 6) if latencies else None,
-            "failsafes": dict(self.failsafe_counts) if self.opts["failsafes"] else None,
-            "planned_commands": self.planned_commands,
-            "failsafe_share": (sum(self.failsafe_counts.values()) / self.planned_commands
-                               if self.planned_commands else 0.0),
-            "override_steps": len(deficits),
-            "override_deficit_median_mps": round(statistics.median(deficits), 4) if deficits else None,
+            **{k: summary[k] for k in ("plan_latency_median_s", "plan_latency_max_s")},
+            "failsafes": dict(self.follower.failsafe_counts) if self.opts["failsafes"] else None,
+            "planned_commands": self.follower.planned_commands,
+            "failsafe_share": self.follower.failsafe_share,
+            **{k: summary[k] for k in ("override_steps", "override_deficit_median_mps")},
             "lone_cav_plans": self.opts["lone_cav_plans"],
             "lone_cavs_unplanned": len(self.lone_unplanned),
             "storage_guard": bool(self.opts["storage_guard"]),
@@ -834,7 +585,7 @@ class PlatoonMethod(Method):
                if self.storage is None else self.storage.metrics()),
             "oz_advice": self.advisor is not None,
             **({} if self.advisor is None else self.advisor.metrics()),
-            "platoons": rows,
+            "platoons": summary["platoons"],
             **({} if self.problem_recorder is None else
                {"plan_problems": len(self.problem_recorder.problems)}),
         }

@@ -10,7 +10,7 @@ from typing import Any
 
 from cloud_coordinator.coordinator import Plan
 
-__all__ = ["ActivePlatoon", "PlatoonRecord", "record_row"]
+__all__ = ["ActivePlatoon", "PlatoonRecord", "record_row", "records_summary"]
 
 
 @dataclass
@@ -72,6 +72,21 @@ class PlatoonRecord:
     plan_latency_s: list[float] = field(default_factory=list)
     """Simulated computing time of each plan: from its request to the time it was applied [s]."""
 
+    def note_plan(self, plan: Plan, latency_s: float) -> None:
+        """Count one plan of this platoon: its latency, its solve (when one ran), its largest soft
+        violation and, for an optimised plan, its control variation."""
+        self.plans += 1
+        self.plan_latency_s.append(round(latency_s, 6))
+        d = plan.diagnostics
+        if d.iterations >= 0:          # a solve ran (not a fallback decided before solving)
+            self.solve_ms.append(round(1000.0 * d.wall_time_s, 3))
+            self.iterations.append(int(d.iterations))
+        if d.violations:
+            self.max_soft_violation = max(self.max_soft_violation, max(d.violations.values()))
+        if not plan.fallback:
+            self.max_control_variation_mps2 = max(self.max_control_variation_mps2,
+                                                  round(plan.control_variation_mps2, 4))
+
     @property
     def arrived_in_window(self) -> bool | None:
         if self.lead_cross_s is None:
@@ -128,3 +143,29 @@ def record_row(r: PlatoonRecord) -> dict[str, Any]:
     row["tail_in_green"] = r.tail_in_green
     row["plan_speed_error_max_mps"] = round(max(errs), 4) if errs else None
     return row
+
+
+def records_summary(records: list[PlatoonRecord]) -> dict[str, Any]:
+    """Figures over all platoons of a run (keys of ``method_metrics`` in metrics.json): solve times,
+    iterations, arrivals in the window, tails in their green, plan latencies, SUMO's overrides."""
+    solve_ms = [s for r in records for s in r.solve_ms]
+    latencies = [x for r in records for x in r.plan_latency_s]
+    deficits = [d for r in records for d in r.override_deficit_mps]
+    iters = [i for r in records for i in r.iterations if i >= 0]
+    arrived = [r.arrived_in_window for r in records if r.arrived_in_window is not None]
+    tails = [r.tail_in_green for r in records if r.tail_in_green is not None]
+    return {
+        "solve_ms_median": round(statistics.median(solve_ms), 3) if solve_ms else None,
+        "solve_ms_max": round(max(solve_ms), 3) if solve_ms else None,
+        "solve_ms_total": round(sum(solve_ms), 3),
+        "iterations_median": statistics.median(iters) if iters else None,
+        "leads_arrived_in_window": sum(bool(a) for a in arrived),
+        "leads_arrived": len(arrived),
+        "tails_crossed_in_green": sum(bool(a) for a in tails),
+        "tails_crossed": len(tails),
+        "plan_latency_median_s": (round(statistics.median(latencies), 6) if latencies else None),
+        "plan_latency_max_s": round(max(latencies), 6) if latencies else None,
+        "override_steps": len(deficits),
+        "override_deficit_median_mps": round(statistics.median(deficits), 4) if deficits else None,
+        "platoons": [record_row(r) for r in records],
+    }

@@ -3,12 +3,14 @@
 :func:`plan_state_at` reads a platoon member's planned (CAV) or predicted (guided vehicle) state off a
 :class:`~cloud_coordinator.coordinator.Plan`; :func:`free_vehicle_prediction` predicts a vehicle no plan
 covers (towards a target speed, held at the stop line until its green, queued behind its leader by
-Newell's simplified car-following).
+Newell's simplified car-following); :class:`ApproachPredictor` applies both to the vehicles of an
+approach, from the stop line back.
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 import numpy as np
 
@@ -17,9 +19,14 @@ from cloud_coordinator.approach import earliest_arrival_s
 from cloud_coordinator.coordinator import Plan
 from cloud_coordinator.models import krauss_required_gap
 from cloud_coordinator.params import Params
+from cloud_coordinator.platoon import PlanVehicle, PlatoonSnapshot
 
-__all__ = ["NEWELL_WAVE_TIME_S", "arrival_time", "clear_time", "free_vehicle_prediction", "green_to_use",
-           "plan_arrays", "plan_state_at"]
+if TYPE_CHECKING:
+    from controller.signal import SignalInfo
+    from controller.snapshot import Snapshot, SnapshotVehicle
+
+__all__ = ["NEWELL_WAVE_TIME_S", "ApproachPredictor", "arrival_time", "clear_time", "free_vehicle_prediction",
+           "green_to_use", "plan_arrays", "plan_state_at"]
 
 
 def plan_arrays(plan: Plan, vehicle_id: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -154,3 +161,91 @@ def clear_time(ahead: AheadTrajectory, speed_mps: float, params: Params) -> floa
         return float(t[k - 1] + (t[k] - t[k - 1]) * (-m0) / max(m1 - m0, 1e-9))
     last_need = length + float(krauss_required_gap(speed_mps, v[-1], params))
     return float(t[-1] + max(last_need - x[-1], 0.0) / max(v[-1], 0.5))
+
+
+class ApproachPredictor:
+    """Predicted trajectories of the vehicles on an approach, as the platoon methods plan with them.
+
+    A vehicle that a running plan covers (a planned CAV or a predicted guided vehicle of a platoon
+    that follows its plan) is predicted by that plan; any other by :func:`free_vehicle_prediction`
+    towards v* (or its own speed, ``ahead_keeps_speed``), held at the line until the green it will
+    use and queued behind the prediction of the vehicle ahead of it.
+
+    ``plan_of(vehicle_id)``: the plan that covers a vehicle, or None; ``signal_windows(vehicle_id)``:
+    the coming green windows of its link, or None when unknown.
+    """
+
+    def __init__(self, params: Params, opts: Mapping[str, Any], v_star_mps: float, horizon_s: float,
+                 yellow_pass_s: float, plan_of: Callable[[str], Plan | None],
+                 signal_windows: Callable[[str], "SignalInfo | None"]) -> None:
+        self.params = params
+        self.v_star_mps = float(v_star_mps)
+        self.horizon_s = float(horizon_s)
+        self.yellow_pass_s = float(yellow_pass_s)
+        self.use_windows = bool(opts["ahead_windows"])
+        self.keeps_speed = bool(opts["ahead_keeps_speed"])
+        self.accel_mps2 = float(opts["ahead_accel_mps2"])
+        self.plan_of = plan_of
+        self.signal_windows = signal_windows
+
+    def ahead(self, snap: "Snapshot", lead: "SnapshotVehicle") -> AheadTrajectory | None:
+        """Predicted trajectory of the vehicle directly ahead of ``lead`` on its approach, the chain
+        in front of it predicted from the stop line back (a queue at the red is predicted as a
+        queue); None when nobody is ahead."""
+        chain = [v for v in snap.approach_vehicles(lead.approach)
+                 if v.dist_to_stop_m < lead.dist_to_stop_m - 1e-6]   # nearest the line first
+        predicted: AheadTrajectory | None = None
+        previous = None
+        for v in chain:
+            predicted = self.vehicle(snap, v, predicted, None if previous is None else previous.length_m)
+            previous = v
+        return predicted
+
+    def vehicle(self, snap: "Snapshot", vehicle: "SnapshotVehicle", leader: AheadTrajectory | None,
+                leader_length_m: float | None) -> AheadTrajectory:
+        """Predicted trajectory of ``vehicle`` behind the predicted ``leader`` (None: free)."""
+        plan = self.plan_of(vehicle.id)
+        if plan is not None:
+            arrays = plan_arrays(plan, vehicle.id)
+            if arrays is not None:
+                return AheadTrajectory(vehicle.id, plan.t_grid, arrays[0],
+                                       np.maximum(arrays[1], 0.0), vehicle.length_m)
+        info = self.signal_windows(vehicle.id)
+        if info is None or not info.windows:
+            green = snap.time_s
+        elif self.use_windows:
+            green = green_to_use(list(info.windows), snap.time_s, float(vehicle.dist_to_stop_m),
+                                 float(vehicle.speed_mps), self.v_star_mps,
+                                 float(self.params.a_max_mps2), self.yellow_pass_s)
+        else:
+            green = info.windows[0][0]
+        spacing = (leader_length_m or 0.0) + float(vehicle.min_gap_m)
+        target = self.v_star_mps
+        if self.keeps_speed:
+            # a vehicle cruising faster than v* keeps its speed (SUMO drives it at its own desired
+            # speed); predicted towards v*, it held the leads behind it back
+            target = min(max(target, float(vehicle.speed_mps)), float(self.params.v_max_mps))
+        t, x, v = free_vehicle_prediction(snap.time_s, -float(vehicle.dist_to_stop_m),
+                                          float(vehicle.speed_mps), green, target, self.horizon_s,
+                                          accel=self.accel_mps2, leader=leader,
+                                          spacing_m=max(spacing, 1.0))
+        return AheadTrajectory(vehicle.id, t, x, v, vehicle.length_m)
+
+    def platoon_at(self, snap: "Snapshot", psnap: PlatoonSnapshot, ahead: AheadTrajectory | None,
+                   t_s: float) -> PlatoonSnapshot:
+        """The platoon's state predicted for ``t_s`` (a plan's request time plus its latency): each
+        member by :meth:`vehicle`, behind the prediction of the vehicle ahead of it, kept in order
+        front to back."""
+        leader, leader_length = ahead, (None if ahead is None else ahead.length_m)
+        out: list[PlanVehicle] = []
+        for pv in psnap.vehicles:
+            v = snap.vehicles[pv.vehicle_id]
+            traj = self.vehicle(snap, v, leader, leader_length)
+            x, speed = traj.at(t_s)
+            x = float(np.ravel(x)[0])
+            if out:                      # keep the order front to back
+                x = min(x, out[-1].position_m - float(leader_length or v.length_m))
+            out.append(PlanVehicle(pv.vehicle_id, pv.kind, x, max(0.0, float(np.ravel(speed)[0])), 0.0))
+            leader, leader_length = traj, v.length_m
+        guided = out[1:-1] if psnap.trailing is not None else out[1:]
+        return PlatoonSnapshot(out[0], tuple(guided), out[-1] if psnap.trailing is not None else None)
