@@ -33,7 +33,6 @@ never set: it may run a red, and safety must stay zero.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import xml.etree.ElementTree as ET
