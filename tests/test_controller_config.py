@@ -10,7 +10,7 @@ from controller.runs.config import RunConfig, config_from_mapping, load_config_f
 from controller.errors import ConfigError, InputError
 from controller.methods import Method, available_methods, create_method, get_method, register_method
 from controller.runs.runner import run_name
-from controller.runs.scenario import validate_demand
+from controller.runs.scenario import check_demand, validate_demand
 
 EDGES = {"N2C", "C2S", "E2C", "C2W"}
 
@@ -88,6 +88,20 @@ def test_validate_demand_errors(tmp_path: Path):
         validate_demand(bad, EDGES)
     with pytest.raises(InputError, match="no such demand file"):
         validate_demand(tmp_path / "missing.rou.xml", EDGES)
+
+
+def test_trips_and_flows_without_a_route_are_counted_as_routed_at_insertion(tmp_path: Path):
+    body = ('<vehicle id="a" route="r" depart="0"/>'
+            '<vehicle id="b" depart="0"><route edges="N2C C2S"/></vehicle>'
+            '<trip id="t1" from="N2C" to="C2S" depart="0"/>'
+            '<trip id="t2" from="E2C" to="C2W" via="C2W" depart="1"/>'
+            '<flow id="f1" from="E2C" to="C2W" begin="0" end="10" number="2"/>'
+            '<flow id="f2" route="r" begin="0" end="10" number="2"/>'
+            '<trip id="t3" depart="2"><route edges="E2C C2W"/></trip>')
+    found = check_demand(_routes(tmp_path, body), EDGES)
+    assert found.elements == 7
+    assert found.routed_at_insertion == 3          # t1, t2 and f1: SUMO routes them as they enter
+    assert check_demand(_routes(tmp_path, '<vehicle id="a" route="r" depart="0"/>'), EDGES) == (1, 0)
 
 
 def test_registry():

@@ -198,8 +198,12 @@ def test_the_storage_guard_keeps_slow_columns_off_the_upstream_junction(grid, tm
 
 
 @pytest.mark.slow
-def test_every_method_completes_without_added_safety_events(runs):
+def test_every_method_completes_without_added_safety_events(runs, grid):
+    import xml.etree.ElementTree as ET
     metrics = {m: json.loads((f / "metrics.json").read_text()) for m, f in runs.items()}
+    # randomTrips' trips have no route: SUMO routes each as it enters, so routes depend on the method
+    trips = sum(1 for el in ET.parse(grid[2]).getroot() if el.tag == "trip")
+    assert trips > 250 and all(m["demand_routed_at_insertion"] == trips for m in metrics.values())
     zones = json.loads((runs["none"] / "zones.json").read_text())["zones"]
     area = {lane for z in zones for lane in (z["lane"], *z["cz_lanes"], *z["oz_lanes"])}
     events = {m: _events_at(f / "sumo.log", area, f":{TLS}_") for m, f in runs.items()}

@@ -272,6 +272,7 @@ def run_one(spec: RunSpec) -> Path:
             "run": name,
             "scenario": str(prep.sumocfg),
             "demand": str(Path(config.demand).expanduser().resolve()),
+            "demand_routed_at_insertion": prep.routed_at_insertion,
             "method": config.method,
             "seed": config.seed,
             "tls_id": prep.tls_id,

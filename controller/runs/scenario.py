@@ -5,8 +5,14 @@ network and additional files, the traffic light, the zones); :func:`prepare_scen
 for one run, derives the zones when the scenario has none (an approach shorter than the CZ gets a
 truncated CZ, one too short to plan on is left to SUMO: :func:`sumo_scenarios.zones.derive_zones`
 logs both, zones.json and metrics.json's ``zones`` section record them), validates the demand
-(:func:`validate_demand`) and marks vehicle kinds with ``mpr``. Errors are :class:`InputError` lines
+(:func:`check_demand`) and marks vehicle kinds with ``mpr``. Errors are :class:`InputError` lines
 naming the file and the field.
+
+Trips and flows without a route (``randomTrips.py`` without ``-r``, for example) are routed by SUMO
+when they enter the network, by the travel times of that moment: their routes then depend on the
+method, and methods are compared on different routes. :func:`prepare_scenario` warns of them, and
+metrics.json records how many there were (``demand_routed_at_insertion``); docs/methods.md says how
+to route such a demand once.
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ import shutil
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from sumo_scenarios import ScenarioError, scenario_path
 from sumo_scenarios.demand import mark_vehicle_kinds
@@ -27,8 +33,8 @@ from controller.errors import InputError
 from controller.runs.config import RunConfig
 from controller.snapshot import ZoneLayout
 
-__all__ = ["PreparedScenario", "check_scenario", "prepare_scenario", "read_net_summary",
-           "resolve_scenario_path", "validate_demand"]
+__all__ = ["DemandSummary", "PreparedScenario", "check_demand", "check_scenario", "prepare_scenario",
+           "read_net_summary", "resolve_scenario_path", "validate_demand"]
 
 log = logging.getLogger(__name__)
 
@@ -51,8 +57,24 @@ def _cfg_values(cfg: Path) -> dict[str, list[Path]]:
         raise InputError(str(exc)) from None
 
 
+class DemandSummary(NamedTuple):
+    """What :func:`check_demand` found in a route file."""
+
+    elements: int
+    """<vehicle>, <trip> and <flow> elements."""
+    routed_at_insertion: int
+    """Those of them without a route (a ``route`` attribute or a <route> child): SUMO routes them as
+    they enter the network, by the travel times of that moment."""
+
+
 def validate_demand(path: Path, net_edges: set[str], net_file: Path | str = "the network") -> int:
-    """Check a route file before SUMO sees it; return the number of vehicle/trip/flow elements.
+    """Check a route file before SUMO sees it; return the number of vehicle/trip/flow elements
+    (:func:`check_demand`)."""
+    return check_demand(path, net_edges, net_file).elements
+
+
+def check_demand(path: Path, net_edges: set[str], net_file: Path | str = "the network") -> DemandSummary:
+    """Check a route file before SUMO sees it; return what it holds (:class:`DemandSummary`).
 
     Raises :class:`InputError` (one line naming the file and field) for a missing file, malformed XML,
     duplicate vehicle ids, a route over an edge the net lacks, an unknown route id, or no vehicles.
@@ -83,7 +105,7 @@ def validate_demand(path: Path, net_edges: set[str], net_file: Path | str = "the
             check_edges(route.get("edges", ""), f"route {route.get('id')!r}")
             routes.add(route.get("id", ""))
     seen: set[str] = set()
-    count = 0
+    count = unrouted = 0
     for el in root:
         if el.tag not in _VEHICLE_TAGS:
             continue
@@ -105,9 +127,11 @@ def validate_demand(path: Path, net_edges: set[str], net_file: Path | str = "the
         ref = el.get("route")
         if ref and ref not in routes:
             raise InputError(f"{path}: {what} refers to route {ref!r} not defined in the file (field 'route')")
+        if not ref and el.find("route") is None and el.find("routeDistribution") is None:
+            unrouted += 1
     if count == 0:
         raise InputError(f"{path}: the demand has no vehicles (no <vehicle>, <trip> or <flow>)")
-    return count
+    return DemandSummary(count, unrouted)
 
 
 # --- scenario preparation --------------------------------------------------------------------
@@ -121,6 +145,8 @@ class PreparedScenario:
     tls_id: str
     demand_file: Path
     vehicles_in_demand: int
+    routed_at_insertion: int = 0
+    """Trips and flows of the demand without a route (:class:`DemandSummary`)."""
 
 
 def resolve_scenario_path(name_or_path: str) -> Path:
@@ -221,7 +247,12 @@ def prepare_scenario(config: RunConfig, work_dir: Path) -> PreparedScenario:
         shutil.copyfile(zones_json, work_dir / "zones.json")
 
     demand = Path(config.demand).expanduser().resolve()
-    n_vehicles = validate_demand(demand, edges, net)
+    found = check_demand(demand, edges, net)
+    if found.routed_at_insertion:
+        log.warning("%s: %d of %d trips/flows have no route: SUMO routes them as they enter, by the travel "
+                    "times of that moment, so their routes depend on the method (route the demand once, "
+                    "e.g. with duarouter, to compare methods on the same routes; docs/methods.md)",
+                    demand, found.routed_at_insertion, found.elements)
     if config.mpr is not None:
         marked = work_dir / "demand.rou.xml"
         try:
@@ -229,4 +260,5 @@ def prepare_scenario(config: RunConfig, work_dir: Path) -> PreparedScenario:
         except ScenarioError as exc:
             raise InputError(str(exc)) from None
         demand = marked
-    return PreparedScenario(cfg, net, tuple(additionals), Path(zones_json), layout.tls_id, demand, n_vehicles)
+    return PreparedScenario(cfg, net, tuple(additionals), Path(zones_json), layout.tls_id, demand,
+                            found.elements, found.routed_at_insertion)
