@@ -229,6 +229,8 @@ def test_every_method_completes_without_added_safety_events(runs, grid):
         # no OZ on these approaches: a platoon is formed once its lead is the guidance range into the
         # CZ (followers in range are then seen), and a lone CAV stays with SUMO
         assert mm["lone_cav_plans"] == "with_oz" and mm["lone_cavs_unplanned"] > 0
+        # nor a pair of CAVs with nobody between them: every platoon planned there guides a vehicle
+        assert all(p["guided_ids"] for p in mm["platoons"]), [p for p in mm["platoons"] if not p["guided_ids"]]
         assert all(p["lead_distance_m"] <= 98.0 - 30.0 + 1e-6 for p in mm["platoons"]), mm["platoons"]
         assert metrics[method]["control"]["commands"].get(method, 0) > 0
 

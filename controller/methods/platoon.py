@@ -165,7 +165,8 @@ class PlatoonMethod(Method):
         self._zone_spec: dict[str, Any] = {}
         """Approach lane -> its ZoneSpec (made at the start)."""
         self.lone_unplanned: set[str] = set()
-        """Lone CAVs left to SUMO by ``lone_cav_plans`` (at least once)."""
+        """Leads of platoons with nobody to guide (a lone CAV, a CAV pair) left to SUMO by
+        ``lone_cav_plans`` (at least once)."""
 
     # --- helpers ------------------------------------------------------------------------------
     def _plan_vehicle(self, v: "SnapshotVehicle") -> PlanVehicle:
@@ -238,7 +239,7 @@ class PlatoonMethod(Method):
                 psnap = self.timing.cut(psnap, carried)
             if previous is None:
                 wait, lone = first_plan_wait_s(self._zone_spec.get(lead.approach), float(lead.dist_to_stop_m),
-                                               not psnap.guided and psnap.trailing is None, self.max_gap_m,
+                                               not psnap.guided, self.max_gap_m,
                                                float(self.opts["min_plan_distance_m"]),
                                                self.opts["lone_cav_plans"])
                 if lone:

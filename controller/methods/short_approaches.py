@@ -144,7 +144,8 @@ class StorageGuard:
                 "storage_ended": self.ended}
 
 
-#: ``lone_cav_plans``: where a platoon of a lone CAV (no guided vehicle, no trailing CAV) is planned
+#: ``lone_cav_plans``: where a platoon with nobody to guide (a lone CAV, or a lead and the trailing CAV
+#: right behind it) is planned
 LONE_CAV_PLANS = ("with_oz", "always", "never")
 
 
@@ -154,10 +155,10 @@ def first_plan_wait_s(zone: "ZoneSpec | None", lead_dist_m: float, lone: bool, g
 
     On an approach without an OZ the vehicles behind a CAV that has just entered the CZ are not
     observed yet: the platoon is formed once the lead is ``guidance_range_m`` into the CZ (or close
-    to ``min_plan_distance_m``), 0.5 s at a time. A lone platoon (``lone``: no guided vehicle, no
-    trailing CAV) is planned only where ``lone_cav_plans`` allows it: "with_oz" where an OZ observes
-    its approach, "always", "never"; else it tries again a second later (followers may have come
-    into range).
+    to ``min_plan_distance_m``), 0.5 s at a time. A platoon with nobody to guide (``lone``: no guided
+    vehicle; its lead alone, or a lead and the trailing CAV right behind it) is planned only where
+    ``lone_cav_plans`` allows it: "with_oz" where an OZ observes its approach, "always", "never"; else
+    it tries again a second later (followers may have come into range).
     """
     blind = zone is not None and zone.oz_detector is None and zone.cz_length_m is not None
     if blind and float(zone.cz_length_m) - lead_dist_m < guidance_range_m \
