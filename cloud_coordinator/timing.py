@@ -194,12 +194,12 @@ SUMO_STOPLINE_GAP_M = 1.0
 
 
 def red_light_margin_s(speed_mps: float, params: Params, step_s: float,
-                       stopline_gap_m: float = SUMO_STOPLINE_GAP_M) -> float:
+                       stopline_gap_m: float = SUMO_STOPLINE_GAP_M, decel_mps2: float | None = None) -> float:
     """How long after its green starts a vehicle must cross the stop line at ``speed_mps`` so that
     SUMO does not brake it for the red before [s].
 
     Until the light switches, SUMO keeps every vehicle able to stop ``stopline_gap_m`` before the
-    line with its vType's decel b (here ``|params.a_min_mps2|``): at speed v, in steps of
+    line with its vType's decel b (``decel_mps2``; None: ``|params.a_min_mps2|``): at speed v, in steps of
     ``step_s``, at least about v^2 / 2b + v dt + gap from the line. A vehicle crossing at
     t_g + m at constant v is v m from the line at t_g, so m = v / 2b + dt + gap / v. With Table 1
     at v* = 11.7 m/s and 0.1 s steps: 1.16 s. Measured in the paper's phase sweep (docs/methods.md,
@@ -209,5 +209,7 @@ def red_light_margin_s(speed_mps: float, params: Params, step_s: float,
     v = float(speed_mps)
     if not (math.isfinite(v) and v > 0):
         raise TerminalTimeError(f"red_light_margin_s: speed must be finite and > 0 [m/s], got {speed_mps!r}")
-    b = abs(float(params.a_min_mps2))
+    b = abs(float(params.a_min_mps2)) if decel_mps2 is None else float(decel_mps2)
+    if not (math.isfinite(b) and b > 0):
+        raise TerminalTimeError(f"red_light_margin_s: decel must be finite and > 0 [m/s^2], got {decel_mps2!r}")
     return v / (2.0 * b) + float(step_s) + float(stopline_gap_m) / v

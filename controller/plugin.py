@@ -132,7 +132,8 @@ class ControllerListener(traci.StepListener):
         tls = self.layout.tls_id
         context = MethodContext(self.params, self.layout, self.reader.step_length_s,
                                 lambda vid: vehicle_green_windows(self.sim, vid, tls),
-                                output_dir=self.output_dir, colour_roles=self.colour_roles)
+                                output_dir=self.output_dir, colour_roles=self.colour_roles,
+                                type_decel_mps2=self.reader.type_decel_mps2)
         self.method.on_start(context)
         self._started = True
 

@@ -374,6 +374,8 @@ class _TypeInfo(NamedTuple):
     kind: str
     length_m: float
     min_gap_m: float
+    decel_mps2: float
+    """SUMO's decel of the vType [m/s^2]: what its red-light and safe-speed checks brake at."""
 
 
 class SnapshotReader:
@@ -461,7 +463,8 @@ class SnapshotReader:
         if info is None:
             vt = self.sim.vehicletype
             info = _TypeInfo(kind_of_type(type_id, vt.getParameter(type_id, KIND_PARAM)),
-                             float(vt.getLength(type_id)), float(vt.getMinGap(type_id)))
+                             float(vt.getLength(type_id)), float(vt.getMinGap(type_id)),
+                             float(vt.getDecel(type_id)))
             self._types[type_id] = info
         return info
 
@@ -482,6 +485,10 @@ class SnapshotReader:
     def kind(self, vid: str) -> str:
         info = self._veh_type.get(vid)
         return info.kind if info else HDV
+
+    def type_decel_mps2(self, type_id: str) -> float:
+        """SUMO's decel [m/s^2] of a vType (read once per vType)."""
+        return self._type_info(type_id).decel_mps2
 
     @property
     def type_kinds(self) -> dict[str, str]:

@@ -138,6 +138,35 @@ def test_the_green_start_margin_keeps_sumo_from_braking_leads_for_the_red(runs, 
     assert m0["method_metrics"]["plans"] > 0
 
 
+def test_the_green_start_margin_follows_the_cav_vtypes_decel(runs, tmp_path):
+    """A user's CAV vType that brakes at SUMO's default 4.5 m/s^2 (not the model's |a_min| = 6) needs
+    a longer margin (v/2b): the default margin is computed with the lead's own vType decel, and SUMO
+    never brakes a planned lead for the red. A fixed margin computed with 6 m/s^2 is too short there."""
+    import re
+
+    from cloud_coordinator.params import Params
+    from cloud_coordinator.timing import red_light_margin_s
+    from controller.methods import create_method
+
+    demand = (runs["none"].parent.parent / "cl.rou.xml").read_text(encoding="utf-8")
+    soft, n = re.subn(r'(<vType id="CAV"[^>]*?)decel="[0-9.]+"', r'\1decel="4.50"', demand)
+    assert n == 1
+    (tmp_path / "soft.rou.xml").write_text(soft, encoding="utf-8")
+    v_star = create_method("1+n+1", Params()).coordinator.v_star
+    too_short = red_light_margin_s(v_star, Params(), 0.1)          # 1.16 s, for decel 6
+    (tmp_path / "fixed.json").write_text(json.dumps({"method_options": {"green_start_margin_s": too_short}}))
+    causes = {}
+    for label, extra in (("default", []), ("fixed", ["--config", str(tmp_path / "fixed.json")])):
+        proc = _batch(["--scenario", "intersection", "--demand", str(tmp_path / "soft.rou.xml"), "--method",
+                       "1+n+1", "--end", str(END_S), "--out", str(tmp_path / label), *extra])
+        assert proc.returncode == 0, proc.stderr
+        m = _metrics(tmp_path / label / "soft__1+n+1__seed1")
+        assert m["method_metrics"]["plans"] > 0
+        causes[label] = m["control"]["override_causes"].get("1+n+1") or {}
+    assert causes["default"].get("red_light", 0) == 0, causes
+    assert causes["fixed"].get("red_light", 0) > 0, causes
+
+
 def test_lead_cav_reaches_stop_line_inside_its_planned_green(runs):
     m = _metrics(runs["1+n+1"])
     platoons = [p for p in m["method_metrics"]["platoons"] if p["lead_cross_s"] is not None]

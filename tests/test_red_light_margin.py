@@ -23,7 +23,7 @@ SCENARIO = ROOT / "sumo_scenarios" / "intersection"
 SPEEDS = (6.0, 9.0, 11.7, 13.5, 15.0)
 STEP_S = 0.1
 ROUTES = """<routes>
-    <vType id="CAV" length="5.00" accel="3.00" decel="6.00" minGap="2.50" tau="1.00" sigma="0.00"
+    <vType id="CAV" length="5.00" accel="3.00" decel="{decel}" minGap="2.50" tau="1.00" sigma="0.00"
            carFollowModel="Krauss"/>
     <route id="r_N" edges="N2C C2S"/>
     <vehicle id="probe" type="CAV" route="r_N" depart="0" departPos="100" departSpeed="10"/>
@@ -45,13 +45,16 @@ def _stop_speeds(routes: str, queries: list[tuple[float, float]]) -> list[float]
 
 
 @pytest.mark.sumo
-def test_the_margin_is_what_sumos_stop_speed_needs(tmp_path):
+@pytest.mark.parametrize("decel", [None, 4.5])
+def test_the_margin_is_what_sumos_stop_speed_needs(tmp_path, decel):
+    """With the model's |a_min| (the bundled CAV vType's decel 6) and with a user's vType that brakes
+    at SUMO's default 4.5 m/s^2, given as ``decel_mps2``."""
     params = Params()
     routes = tmp_path / "probe.rou.xml"
-    routes.write_text(ROUTES, encoding="utf-8")
+    routes.write_text(ROUTES.format(decel=abs(params.a_min_mps2) if decel is None else decel), encoding="utf-8")
     queries = []
     for v in SPEEDS:
-        margin = red_light_margin_s(v, params, STEP_S)
+        margin = red_light_margin_s(v, params, STEP_S, decel_mps2=decel)
         for m in (margin, margin - 0.15):
             queries.append((v, v * m - SUMO_STOPLINE_GAP_M))
     ctx = multiprocessing.get_context("spawn")
@@ -70,3 +73,9 @@ def test_the_margin_grows_with_speed_and_refuses_nonsense():
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(TerminalTimeError, match="speed"):
             red_light_margin_s(bad, params, STEP_S)
+    # a vType that brakes less needs a longer margin: v / 2b grows as b falls
+    assert red_light_margin_s(11.7, params, STEP_S, decel_mps2=4.5) == pytest.approx(
+        red_light_margin_s(11.7, params, STEP_S) + 11.7 / 9.0 - 11.7 / 12.0)
+    for bad in (0.0, -4.5, float("nan")):
+        with pytest.raises(TerminalTimeError, match="decel"):
+            red_light_margin_s(11.7, params, STEP_S, decel_mps2=bad)

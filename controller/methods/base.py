@@ -60,6 +60,9 @@ class MethodContext:
     user's loop without ``output_dir``)."""
     colour_roles: bool = False
     """Colour vehicles by what the method does with them (``--gui`` runs), for a user to watch."""
+    type_decel_mps2: Callable[[str], "float | None"] = lambda type_id: None
+    """vType id -> SUMO's decel of the vType [m/s^2] (None if unknown): the deceleration SUMO's
+    red-light and safe-speed checks assume for its vehicles."""
 
 
 class Method:

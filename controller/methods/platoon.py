@@ -224,8 +224,10 @@ class PlatoonMethod(Method):
             own_speed = previous.record.lead_speed_mps if previous is not None else float(lead.speed_mps)
             # the margin at the terminal speed of the platoon as formed (a cut below may leave its lead
             # alone, to be planned to its own speed: then this margin is the one of v*)
+            # SUMO brakes the lead for the red at its vType's decel, not at the model's a_min
+            decel = self.context.type_decel_mps2(lead.type_id) if self.context is not None else None
             margin = self.timing.start_margin_for(self.timing.terminal_speed(psnap, own_speed),
-                                                  snap.step_length_s)
+                                                  snap.step_length_s, decel)
             sig = self._signal_window(snap, lead, ahead, [snap.vehicles[v] for v in psnap.vehicle_ids],
                                       margin)
             if sig is None:

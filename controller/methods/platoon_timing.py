@@ -101,12 +101,14 @@ class PlatoonTiming:
         # slowed lone CAVs from their own speed (+2 s in the CZ, +2.5 g per trip, flows)
         return min(max(self.v_star_mps, lead_speed_mps), float(self.params.v_max_mps))
 
-    def start_margin_for(self, terminal_speed_mps: float | None, step_length_s: float) -> float:
-        """The green-start margin of a plan to ``terminal_speed_mps`` (None: v*) [s]."""
+    def start_margin_for(self, terminal_speed_mps: float | None, step_length_s: float,
+                         decel_mps2: float | None = None) -> float:
+        """The green-start margin of a plan to ``terminal_speed_mps`` (None: v*) [s] for a lead whose
+        vType brakes at ``decel_mps2`` in SUMO (None: the model's |a_min|)."""
         if self.start_margin_s is not None:
             return self.start_margin_s
         v = self.v_star_mps if terminal_speed_mps is None else terminal_speed_mps
-        return red_light_margin_s(v, self.params, step_length_s)
+        return red_light_margin_s(v, self.params, step_length_s, decel_mps2=decel_mps2)
 
     def window(self, now_s: float, lead: "SnapshotVehicle", ahead: AheadTrajectory | None,
                members: "list[SnapshotVehicle]", info: "SignalInfo | None",
