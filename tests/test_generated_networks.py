@@ -219,21 +219,53 @@ def test_every_method_completes_without_added_safety_events(runs, grid):
         assert ev["collisions"] == 0 and ev["emergency_braking"] == 0, (method, ev)
         assert ev["teleports"] <= events["none"]["teleports"], (method, events)
         assert m["safety"]["emergency_braking"] <= metrics["none"]["safety"]["emergency_braking"], method
-    # control works on the truncated CZ: platoons are formed and planned, leads arrive in their window
+    # no OZ on these approaches (docs/methods.md, "Approaches without an OZ"): a lone CAV or a CAV pair
+    # stays with SUMO (rule 2), and so does a lead that would stop at the line anyway (rule 3)
     for method in ("1+n", "1+n+1"):
         mm = metrics[method]["method_metrics"]
+        assert mm["lone_cav_plans"] == "with_oz" and mm["lone_cavs_unplanned"] > 0
+        assert mm["no_oz_min_plan_speed_mps"] == 5.0 and mm["stop_anyway_unplanned"] > 0
+        assert all(p["guided_ids"] for p in mm["platoons"]), [p for p in mm["platoons"] if not p["guided_ids"]]
+        assert not _crawling_first_plans(mm, 5.0), method
+
+
+def _crawling_first_plans(mm: dict, speed_mps: float) -> list[dict]:
+    """Platoons planned once whose lead had to average less than ``speed_mps`` to reach its green."""
+    return [p for p in mm["platoons"] if p["plans"] == 1
+            and p["lead_distance_m"] < speed_mps * (p["window_start_s"] - p["formed_s"]) - 1e-6]
+
+
+@pytest.fixture(scope="module")
+def planned_runs(grid, tmp_path_factory):
+    """1+n and 1+n+1 with rule 3 off (``no_oz_min_plan_speed_mps: null``): every platoon with guided
+    vehicles is planned, so that the control on the truncated CZ is exercised."""
+    cfg, _net, demand = grid
+    out = tmp_path_factory.mktemp("genruns_planned")
+    config = out / "always.json"
+    config.write_text(json.dumps({"method_options": {"no_oz_min_plan_speed_mps": None}}))
+    return {m: _batch(cfg, demand, m, out / "runs", "--config", str(config)) for m in ("1+n", "1+n+1")}
+
+
+@pytest.mark.slow
+def test_control_works_on_the_truncated_cz(planned_runs):
+    """Platoons are formed once their lead is the guidance range into the 98 m CZ, planned, and their
+    leads arrive in their window; without rule 3 some are planned to crawl to a far green."""
+    for method, folder in planned_runs.items():
+        m = json.loads((folder / "metrics.json").read_text())
+        mm = m["method_metrics"]
+        assert m["zones"]["cz_truncated"], m["zones"]
+        assert mm["no_oz_min_plan_speed_mps"] is None and mm["stop_anyway_unplanned"] == 0
         assert mm["platoons_formed"] > 0 and mm["plans"] >= mm["platoons_formed"], (method, mm)
         assert all(p["approach"].split(".")[0] in ("A1B1", "C1B1") for p in mm["platoons"])
-        assert all(p["lead_distance_m"] < 110 for p in mm["platoons"])
-        assert mm["leads_arrived_in_window"] >= 1
-        # no OZ on these approaches: a platoon is formed once its lead is the guidance range into the
-        # CZ (followers in range are then seen), and a lone CAV stays with SUMO
-        assert mm["lone_cav_plans"] == "with_oz" and mm["lone_cavs_unplanned"] > 0
-        # nor a pair of CAVs with nobody between them: every platoon planned there guides a vehicle
-        assert all(p["guided_ids"] for p in mm["platoons"]), [p for p in mm["platoons"] if not p["guided_ids"]]
         assert all(p["lead_distance_m"] <= 98.0 - 30.0 + 1e-6 for p in mm["platoons"]), mm["platoons"]
-        assert metrics[method]["control"]["commands"].get(method, 0) > 0
-
+        assert all(p["guided_ids"] for p in mm["platoons"])
+        assert mm["leads_arrived_in_window"] >= 1
+        assert m["control"]["commands"].get(method, 0) > 0
+        assert _crawling_first_plans(mm, 5.0), "rule 3 would change nothing in this run"
+        zones = json.loads((folder / "zones.json").read_text())["zones"]
+        area = {lane for z in zones for lane in (z["lane"], *z["cz_lanes"], *z["oz_lanes"])}
+        ev = _events_at(folder / "sumo.log", area, f":{TLS}_")
+        assert ev["collisions"] == 0 and ev["emergency_braking"] == 0, (method, ev)
 
 
 _ENDERS = """<routes>

@@ -165,7 +165,7 @@ def test_a_plan_is_checked_with_the_vehicles_behind_its_lead_by_kind():
 
 # --- the first plan on approaches without an OZ (pure) ----------------------------------------
 
-from controller.methods.short_approaches import first_plan_wait_s
+from controller.methods.short_approaches import NOBODY_TO_GUIDE, STOPS_ANYWAY, first_plan_wait_s
 
 BLIND = _zone("W.t_0", "W_0", 98.0, True)                      # no OZ detector
 SEEN = ZoneSpec("N_0", "N", "OZ_N_0", "CZ_N_0", ("N_0",), ("N_0",), 300.0, False)
@@ -173,22 +173,32 @@ SEEN = ZoneSpec("N_0", "N", "OZ_N_0", "CZ_N_0", ("N_0",), ("N_0",), 300.0, False
 
 def test_formation_on_a_blind_approach_waits_for_the_guidance_range():
     # just entered: 2 m into the CZ, followers in 30 m are not seen yet
-    assert first_plan_wait_s(BLIND, 96.0, False, 30.0, 30.0, "with_oz") == (0.5, False)
+    assert first_plan_wait_s(BLIND, 96.0, False, 30.0, 30.0, "with_oz") == (0.5, None)
     # 30 m in: a platoon with members plans now
-    assert first_plan_wait_s(BLIND, 68.0, False, 30.0, 30.0, "with_oz") == (None, False)
+    assert first_plan_wait_s(BLIND, 68.0, False, 30.0, 30.0, "with_oz") == (None, None)
     # close to the minimum planning distance it does not wait any more
-    assert first_plan_wait_s(BLIND, 30.5, False, 30.0, 30.0, "with_oz") == (None, False)
+    assert first_plan_wait_s(BLIND, 30.5, False, 30.0, 30.0, "with_oz") == (None, None)
     # with an OZ nobody waits
-    assert first_plan_wait_s(SEEN, 296.0, False, 30.0, 30.0, "with_oz") == (None, False)
+    assert first_plan_wait_s(SEEN, 296.0, False, 30.0, 30.0, "with_oz") == (None, None)
 
 
 @pytest.mark.parametrize("mode, blind_lone, seen_lone", [
-    ("with_oz", (1.0, True), (None, False)),
-    ("always", (None, False), (None, False)),
-    ("never", (1.0, True), (1.0, True)),
+    ("with_oz", (1.0, NOBODY_TO_GUIDE), (None, None)),
+    ("always", (None, None), (None, None)),
+    ("never", (1.0, NOBODY_TO_GUIDE), (1.0, NOBODY_TO_GUIDE)),
 ])
 def test_lone_cavs_are_planned_where_lone_cav_plans_allows(mode, blind_lone, seen_lone):
     assert first_plan_wait_s(BLIND, 60.0, True, 30.0, 30.0, mode) == blind_lone
     assert first_plan_wait_s(SEEN, 200.0, True, 30.0, 30.0, mode) == seen_lone
     # a platoon with members is never held back as lone
-    assert first_plan_wait_s(BLIND, 60.0, False, 30.0, 30.0, mode) == (None, False)
+    assert first_plan_wait_s(BLIND, 60.0, False, 30.0, 30.0, mode) == (None, None)
+
+
+def test_a_lead_that_stops_anyway_is_left_to_sumo_where_there_is_no_oz():
+    # 60 m before the line with its green 15 s away: it would average 4 m/s < 5 m/s, so it stops
+    # at the line whatever a plan does; 8 s away (7.5 m/s) it is planned
+    assert first_plan_wait_s(BLIND, 60.0, False, 30.0, 30.0, "with_oz", 15.0, 5.0) == (1.0, STOPS_ANYWAY)
+    assert first_plan_wait_s(BLIND, 60.0, False, 30.0, 30.0, "with_oz", 8.0, 5.0) == (None, None)
+    # with an OZ (its advice absorbs the wait upstream), or with the rule off, it is planned
+    assert first_plan_wait_s(SEEN, 60.0, False, 30.0, 30.0, "with_oz", 15.0, 5.0) == (None, None)
+    assert first_plan_wait_s(BLIND, 60.0, False, 30.0, 30.0, "with_oz", 15.0, None) == (None, None)

@@ -36,7 +36,7 @@ from controller.methods.platoon_options import PLATOON_DEFAULTS, RED_LIGHT_MARGI
 from controller.methods.plan_following import PlanFollower
 from controller.methods.platoon_records import ActivePlatoon as _Active, PlatoonRecord, records_summary
 from controller.methods.platoon_timing import PlatoonTiming, WindowChoice
-from controller.methods.short_approaches import StorageGuard, first_plan_wait_s
+from controller.methods.short_approaches import NOBODY_TO_GUIDE, STOPS_ANYWAY, StorageGuard, first_plan_wait_s
 from controller.methods.prediction import ApproachPredictor, plan_state_at
 from controller.snapshot import CAV, CZ, MZ
 
@@ -164,6 +164,9 @@ class PlatoonMethod(Method):
         again [s]."""
         self._zone_spec: dict[str, Any] = {}
         """Approach lane -> its ZoneSpec (made at the start)."""
+        self.stop_anyway_unplanned: set[str] = set()
+        """Leads on approaches without an OZ left to SUMO because their green was too far away to
+        reach without stopping (``no_oz_min_plan_speed_mps``, at least once)."""
         self.lone_unplanned: set[str] = set()
         """Leads of platoons with nobody to guide (a lone CAV, a CAV pair) left to SUMO by
         ``lone_cav_plans`` (at least once)."""
@@ -240,12 +243,15 @@ class PlatoonMethod(Method):
                 self.timing.note_cut(psnap.vehicle_ids[carried:], tail_deadline)
                 psnap = self.timing.cut(psnap, carried)
             if previous is None:
-                wait, lone = first_plan_wait_s(self._zone_spec.get(lead.approach), float(lead.dist_to_stop_m),
-                                               not psnap.guided, self.max_gap_m,
-                                               float(self.opts["min_plan_distance_m"]),
-                                               self.opts["lone_cav_plans"])
-                if lone:
+                wait, why = first_plan_wait_s(self._zone_spec.get(lead.approach), float(lead.dist_to_stop_m),
+                                              not psnap.guided, self.max_gap_m,
+                                              float(self.opts["min_plan_distance_m"]),
+                                              self.opts["lone_cav_plans"], g - snap.time_s,
+                                              self.opts["no_oz_min_plan_speed_mps"])
+                if why == NOBODY_TO_GUIDE:
                     self.lone_unplanned.add(lead.id)
+                elif why == STOPS_ANYWAY:
+                    self.stop_anyway_unplanned.add(lead.id)
                 if wait is not None:
                     self._retry_first_plan_s[lead.id] = snap.time_s + wait
                     return False
@@ -583,6 +589,8 @@ class PlatoonMethod(Method):
             **{k: summary[k] for k in ("override_steps", "override_deficit_median_mps")},
             "lone_cav_plans": self.opts["lone_cav_plans"],
             "lone_cavs_unplanned": len(self.lone_unplanned),
+            "no_oz_min_plan_speed_mps": self.opts["no_oz_min_plan_speed_mps"],
+            "stop_anyway_unplanned": len(self.stop_anyway_unplanned),
             "storage_guard": bool(self.opts["storage_guard"]),
             **({"storage_guarded_approaches": [], "storage_refusals": 0, "storage_ended": 0}
                if self.storage is None else self.storage.metrics()),

@@ -78,6 +78,7 @@ PLATOON_DEFAULTS: dict[str, Any] = {
     "oz_advice_decel_mps2": "coast",
     "storage_guard": True,
     "lone_cav_plans": "with_oz",
+    "no_oz_min_plan_speed_mps": 5.0,
     "fuel_model": "akcelik",
 }
 
@@ -122,6 +123,7 @@ _OPTION_CHECKS: dict[str, tuple[str, float, bool]] = {
     "oz_advice": ("bool", 0, False),
     "oz_advice_min_speed_mps": ("positive", 0, False),
     "storage_guard": ("bool", 0, False),
+    "no_oz_min_plan_speed_mps": ("positive", 0, True),
 }
 
 

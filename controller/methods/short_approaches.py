@@ -32,7 +32,7 @@ if TYPE_CHECKING:
     from cloud_coordinator.params import Params
     from controller.snapshot import Snapshot, SnapshotVehicle, ZoneLayout, ZoneSpec
 
-__all__ = ["LONE_CAV_PLANS", "StorageGuard", "first_plan_wait_s"]
+__all__ = ["LONE_CAV_PLANS", "NOBODY_TO_GUIDE", "STOPS_ANYWAY", "StorageGuard", "first_plan_wait_s"]
 
 #: arrival rates are measured over this many seconds of simulation [s] (about one or two cycles)
 ARRIVAL_WINDOW_S = 120.0
@@ -149,9 +149,16 @@ class StorageGuard:
 LONE_CAV_PLANS = ("with_oz", "always", "never")
 
 
+#: :func:`first_plan_wait_s`'s reasons for leaving a lead to SUMO for now
+NOBODY_TO_GUIDE = "nobody_to_guide"
+STOPS_ANYWAY = "stops_anyway"
+
+
 def first_plan_wait_s(zone: "ZoneSpec | None", lead_dist_m: float, lone: bool, guidance_range_m: float,
-                      min_plan_distance_m: float, lone_cav_plans: str) -> tuple[float | None, bool]:
-    """(how long a lead's first plan waits [s] or None to plan now, whether it waits as a lone CAV).
+                      min_plan_distance_m: float, lone_cav_plans: str, green_in_s: float | None = None,
+                      min_plan_speed_mps: float | None = None) -> tuple[float | None, str | None]:
+    """(how long a lead's first plan waits [s] or None to plan now, why it is left to SUMO meanwhile:
+    :data:`NOBODY_TO_GUIDE`, :data:`STOPS_ANYWAY` or None).
 
     On an approach without an OZ the vehicles behind a CAV that has just entered the CZ are not
     observed yet: the platoon is formed once the lead is ``guidance_range_m`` into the CZ (or close
@@ -159,11 +166,19 @@ def first_plan_wait_s(zone: "ZoneSpec | None", lead_dist_m: float, lone: bool, g
     vehicle; its lead alone, or a lead and the trailing CAV right behind it) is planned only where
     ``lone_cav_plans`` allows it: "with_oz" where an OZ observes its approach, "always", "never"; else
     it tries again a second later (followers may have come into range).
+
+    On an approach without an OZ, a lead that would have to average less than ``min_plan_speed_mps``
+    to reach the stop line no sooner than ``green_in_s`` from now (its green is that far away) stops
+    at the line whatever the plan; planned from this close, such a platoon only crossed later and
+    burned more. It is left to SUMO and tries again a second later (None: no such rule).
     """
     blind = zone is not None and zone.oz_detector is None and zone.cz_length_m is not None
     if blind and float(zone.cz_length_m) - lead_dist_m < guidance_range_m \
             and lead_dist_m > min_plan_distance_m + 1.0:
-        return 0.5, False
+        return 0.5, None
     if lone and (lone_cav_plans == "never" or (lone_cav_plans == "with_oz" and blind)):
-        return 1.0, True
-    return None, False
+        return 1.0, NOBODY_TO_GUIDE
+    if blind and min_plan_speed_mps is not None and green_in_s is not None \
+            and lead_dist_m < float(min_plan_speed_mps) * green_in_s:
+        return 1.0, STOPS_ANYWAY
+    return None, None
