@@ -42,6 +42,7 @@ from controller.snapshot import CAV, CZ, MZ
 
 if TYPE_CHECKING:
     from controller.actuator import Actuator
+    from controller.signal import SignalInfo
     from controller.snapshot import Snapshot, SnapshotVehicle
 
 __all__ = ["PlatoonMethod", "OnePlusNPlusOne", "OnePlusN", "PlatoonRecord"]
@@ -183,7 +184,8 @@ class PlatoonMethod(Method):
             return self.active[owner].plan
         return None
 
-    def _signal_info(self, vehicle_id: str):
+    def _signal_info(self, vehicle_id: str) -> "SignalInfo | None":
+        """The coming green windows of a vehicle's link (None before the start or with no signal)."""
         return self.context.signal_windows(vehicle_id) if self.context is not None else None
 
     def _form(self, snap: "Snapshot", lead: "SnapshotVehicle") -> tuple[Any, list[str]] | None:
