@@ -183,7 +183,10 @@ def test_the_storage_guard_keeps_slow_columns_off_the_upstream_junction(grid, tm
     folders = {}
     for guard in (True, False):
         config = tmp_path / f"guard_{guard}.json"
-        config.write_text(json.dumps({"method_options": {"storage_guard": guard}}))
+        # rule 3 off: with it, the slow plans the guard is about are mostly not made at all (the
+        # lead would stop at the line anyway), and the guard is left with nothing to refuse
+        config.write_text(json.dumps({"method_options": {"storage_guard": guard,
+                                                         "no_oz_min_plan_speed_mps": None}}))
         folders[guard] = _batch(cfg, demand, "1+n+1", tmp_path / f"out_{guard}", "--fcd", "--config", str(config))
     guarded, unguarded = folders[True], folders[False]
     mm = json.loads((guarded / "metrics.json").read_text())["method_metrics"]
