@@ -431,7 +431,7 @@ class PlatoonMethod(Method):
         self.led.update(act.record.guided_ids)
         if act.trailing_id:
             if self.opts["members_lead_again"] and math.isfinite(act.record.tail_deadline_s):
-                self.timing.lead_again_until[act.trailing_id] = act.record.tail_deadline_s
+                self.timing.note_leads_again(act.trailing_id, act.record.tail_deadline_s)
             else:
                 self.led.add(act.trailing_id)
 

@@ -73,6 +73,11 @@ class PlatoonTiming:
         """A trailing CAV of an ended platoon that now leads the vehicles behind it."""
         return vehicle_id in self.lead_again_until
 
+    def note_leads_again(self, vehicle_id: str, green_end_s: float) -> None:
+        """The trailing CAV ``vehicle_id`` of an ended platoon may lead the vehicles behind it in the
+        green that ends at ``green_end_s``."""
+        self.lead_again_until[vehicle_id] = green_end_s
+
     def note_cut(self, vehicle_ids: tuple[str, ...], green_end_s: float) -> None:
         """``vehicle_ids`` were cut from a platoon planned into the green that ends at ``green_end_s``."""
         for vid in vehicle_ids:
@@ -125,7 +130,7 @@ class PlatoonTiming:
         """
         if info is None or not info.windows:
             return None
-        now = now_s
+        now = now_s                     # short: the expressions below read as the formulas
         earliest = now + self.earliest_arrival_s(lead)
         if ahead is not None:
             if self.ahead_gap_time_s is None:
