@@ -36,13 +36,14 @@ def test_benchmark_quick_writes_all_sections(tmp_path):
     sim = data["sim"]
     assert sim["plain_sumo_sim_s_per_wall_s"] > 1.0          # faster than real time on any machine
     assert set(sim["ratio_to_plain"]) == {"snapshot_only", "none", "1+n", "1+n+1", "1+n+1_receding",
-                                        "1+n+1_triggered"}
+                                        "1+n+1_triggered", "1+n+1_latency_1s", "1+n+1_latency_measured"}
     # the reading-only reference (plain SUMO + the snapshot reader) ran the same simulation
     assert sim["runs"]["snapshot_only"]["sim_s"] == sim["runs"]["plain_sumo"]["sim_s"]
     assert all(r > 0 for r in sim["ratio_to_plain"].values())
     assert all(sim["runs"][m]["collisions"] == 0 for m in sim["ratio_to_plain"] if m != "snapshot_only")
     # controlled runs split their wall time: solver calls and solver builds are parts of it
-    for m in ("1+n", "1+n+1", "1+n+1_receding", "1+n+1_triggered"):
+    for m in ("1+n", "1+n+1", "1+n+1_receding", "1+n+1_triggered", "1+n+1_latency_1s",
+              "1+n+1_latency_measured"):
         r = sim["runs"][m]
         assert r["solve_s_total"] >= 0 and r["build_s_total"] >= 0
         assert r["solve_s_total"] + r["build_s_total"] < r["wall_s"]
@@ -54,6 +55,17 @@ def test_benchmark_quick_writes_all_sections(tmp_path):
         assert 0.0 <= st["over_1000ms"] <= st["over_100ms"] <= 1.0
         assert f"{m} per plan: median" in proc.stdout
     assert sim["runs"]["none"]["solve_s_total"] is None
+    # plan_latency_s against the instant coordinator: each plan applied its latency later
+    lat = sim["plan_latency"]
+    assert set(lat) == {"1+n+1_latency_1s", "1+n+1_latency_measured"}
+    assert sim["runs"]["1+n+1"]["plan_latency_max_s"] == 0.0
+    assert lat["1+n+1_latency_1s"]["plan_latency_median_s"] == pytest.approx(1.0)
+    measured = lat["1+n+1_latency_measured"]
+    assert 0.0 < measured["plan_latency_median_s"] <= measured["plan_latency_max_s"]
+    for row in lat.values():
+        assert all(np.isfinite(v) for v in row["change_pct"].values() if v is not None)
+        assert row["added_safety_events"]["collisions"] == 0
+    assert "plan_latency_s against an instant coordinator" in proc.stdout
     assert data["batch"]["jobs1_wall_s"] > 0 and data["batch"]["jobs2_wall_s"] > 0
     assert "simulation:" in proc.stdout
     # an existing file is kept

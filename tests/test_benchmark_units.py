@@ -45,6 +45,36 @@ def test_solve_time_summary_counts_missed_deadlines():
         solve_time_summary([1.0, float("nan")])
 
 
+def _traffic_run(cz=40.0, idle=4.0, fuel=70.0, trip=220.0, g_km=52.0, completed=100, collisions=0,
+                 latency=None):
+    return {"traffic": {"cz_time_s": cz, "idle_s": idle, "span_fuel_ml": fuel, "trip_s": trip,
+                        "fuel_g_per_km": g_km, "completed": completed},
+            "safety": {"collisions": collisions, "emergency_braking": 0, "teleports": 0},
+            "plan_latency_median_s": latency, "plan_latency_max_s": latency}
+
+
+def test_latency_comparison_is_relative_to_the_instant_coordinator():
+    from controller.analysis.simbench import latency_comparison
+
+    results = {"1+n+1": _traffic_run(latency=0.0),
+               "1+n+1_latency_1s": _traffic_run(cz=41.0, idle=3.0, fuel=70.7, completed=98, collisions=1,
+                                                latency=1.0)}
+    out = latency_comparison(results)
+    assert set(out) == {"1+n+1_latency_1s"}            # the measured-latency run was not made
+    row = out["1+n+1_latency_1s"]
+    assert row["change_pct"]["cz_time_s"] == pytest.approx(2.5)
+    assert row["change_pct"]["idle_s"] == pytest.approx(-25.0)
+    assert row["change_pct"]["span_fuel_ml"] == pytest.approx(1.0)
+    assert row["change_pct"]["trip_s"] == pytest.approx(0.0)
+    assert row["completed_change"] == -2
+    assert row["added_safety_events"] == {"collisions": 1, "emergency_braking": 0, "teleports": 0}
+    assert row["plan_latency_median_s"] == 1.0
+    # a zero reference has no relative change; no reference, no comparison
+    zero = latency_comparison({"1+n+1": _traffic_run(idle=0.0), "1+n+1_latency_1s": _traffic_run(idle=0.5)})
+    assert zero["1+n+1_latency_1s"]["change_pct"]["idle_s"] is None
+    assert latency_comparison({"1+n+1_latency_1s": _traffic_run()}) == {}
+
+
 # ------------------------------------------------------------------ options and --out, before any work
 
 SCRIPT = ROOT / "scripts" / "benchmark.py"

@@ -30,9 +30,12 @@ Simulation (``controller.analysis.simbench``; skipped with ``--no-sim``): simula
 second of a four-approach steady flow (500 veh/h per approach, MPR 0.5; one hour, 120 s with
 ``--quick``) at 0.1 s steps for plain SUMO (same command line, no controller) and for ``none``,
 ``1+n``, ``1+n+1``, ``1+n+1`` with a 2 s receding horizon, and ``1+n+1`` with the 2 s check
-re-planning only off the plan (1 m, 0.5 m/s tolerances), one after another, each in a fresh
+re-planning only off the plan (1 m, 0.5 m/s tolerances), and ``1+n+1`` with ``plan_latency_s`` 1 s
+and ``"measured"``, one after another, each in a fresh
 process, with its ratio to plain SUMO (wall and CPU time), its peak resident memory and its per-step
-profile (ms per step in SUMO, the snapshot read, the actuator, the recorder, BLOV, the method); and
+profile (ms per step in SUMO, the snapshot read, the actuator, the recorder, BLOV, the method); the
+two latency runs' traffic (mean CZ time, idling, fuel over the span, trip duration, fuel per km,
+completed trips, SUMO's safety counts) against the instant coordinator's (``sim.plan_latency``); and
 the wall time of the same batch at ``--jobs 1`` and ``--jobs 2``.
 
 ``--no-ocp`` skips the solver part, ``--sim-methods`` picks the throughput runs (e.g. the
@@ -69,7 +72,8 @@ from cloud_coordinator import Coordinator, CoordinatorOptions, Params, SignalWin
 from cloud_coordinator.benchmark import advance_snapshot, paper_instance
 from cloud_coordinator.ocp import OcpOptions
 from cloud_coordinator.pso import PenaltyObjective, particle_swarm
-from controller.analysis.simbench import SIM_METHODS, batch_scaling, simulation_throughput
+from controller.analysis.simbench import (SIM_METHODS, TRAFFIC_METRICS, batch_scaling,
+                                          simulation_throughput)
 from controller.plugin import STEP_PHASES
 
 #: the repository (for the commit recorded with the results)
@@ -444,6 +448,7 @@ def print_sim(sim: dict, batch: dict) -> None:
           "control; solves_s: all solver calls; builds_s: building OCPs and solvers, once per "
           "platoon structure; the rest of wall_s is SUMO, the snapshot, BLOV and the plan checks)")
     print_step_profile(sim.get("step_profile_ms") or {})
+    print_latency(sim.get("plan_latency") or {})
     for name, r in sim["runs"].items():
         st = r.get("solve_times")
         if st and st["count"]:
@@ -470,6 +475,21 @@ def print_step_profile(profile: dict) -> None:
     print(f"{'run':<16} " + " ".join(f"{p[:13]:>13}" for p in phases))
     for name, row in profile.items():
         print(f"{name:<16} " + " ".join(f"{_fmt(row.get(p), '.3f'):>13}" for p in phases))
+
+
+def print_latency(comparison: dict) -> None:
+    """The plan_latency_s table (simbench.latency_comparison): traffic against an instant coordinator."""
+    if not comparison:
+        return
+    print("\nplan_latency_s against an instant coordinator (1+n+1), change in % of its per-vehicle means "
+          "(issue 19's target: within 2 %, no added collision):")
+    print(f"{'run':<24} {'latency med/max s':>18} " + " ".join(f"{k:>13}" for k in TRAFFIC_METRICS)
+          + f" {'completed':>9} {'added events':>13}")
+    for name, row in comparison.items():
+        lat = f"{_fmt(row['plan_latency_median_s'], '.3f')}/{_fmt(row['plan_latency_max_s'], '.3f')}"
+        print(f"{name:<24} {lat:>18} "
+              + " ".join(f"{_fmt(row['change_pct'][k], '+.2f'):>13}" for k in TRAFFIC_METRICS)
+              + f" {row['completed_change']:>+9d} {sum(row['added_safety_events'].values()):>+13d}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -11,7 +11,10 @@ compare across machines.
   read every step (its subscriptions, no BLOV, no recorder, no method): what reading the state
   costs before any control, the floor under every controlled run;
 - *none / 1+n / 1+n+1 / 1+n+1_receding / 1+n+1_triggered* (event-triggered receding horizon): :func:`controller.runs.runner.run_one` on the same demand
-  (snapshot, BLOV for HDVs, method, metrics and run folder included).
+  (snapshot, BLOV for HDVs, method, metrics and run folder included);
+- *1+n+1_latency_1s / 1+n+1_latency_measured*: ``1+n+1`` with the method option ``plan_latency_s`` 1 s
+  and ``"measured"`` (each plan applied a computing time later, in simulated time), whose traffic
+  metrics and safety counts :func:`latency_comparison` sets against the instant coordinator's.
 
 Each run also reports its CPU time (``cpu_s``, the process's own: less sensitive than the wall time to
 other work on a shared machine, with ``cpu_ratio_to_plain``) and a per-step profile
@@ -51,7 +54,19 @@ SIM_METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     "1+n+1_receding": ("1+n+1", {"replan_period_s": 2.0}),
     "1+n+1_triggered": ("1+n+1", {"replan_period_s": 2.0, "replan_tolerance_m": 1.0,
                                   "replan_tolerance_mps": 0.5}),
+    "1+n+1_latency_1s": ("1+n+1", {"plan_latency_s": 1.0}),
+    "1+n+1_latency_measured": ("1+n+1", {"plan_latency_s": "measured"}),
 }
+
+#: the runs of :func:`latency_comparison`, each compared with ``1+n+1`` (an instant coordinator)
+LATENCY_RUNS: tuple[str, ...] = ("1+n+1_latency_1s", "1+n+1_latency_measured")
+
+#: the traffic metrics of a run (``traffic`` of a run's result) that :func:`latency_comparison`
+#: compares: per-vehicle means over the same vehicles' CZ, span and trips (metrics.json)
+TRAFFIC_METRICS: tuple[str, ...] = ("cz_time_s", "idle_s", "span_fuel_ml", "trip_s", "fuel_g_per_km")
+
+#: SUMO's safety counts (metrics.json ``safety``) a latency must not add to
+SAFETY_COUNTS: tuple[str, ...] = ("collisions", "emergency_braking", "teleports")
 
 _CHILD = r"""
 import json, sys, time
@@ -101,7 +116,14 @@ else:
               "solve_ms_median": mm.get("solve_ms_median"),
               "solve_s_total": (mm["solve_ms_total"] / 1e3) if "solve_ms_total" in mm else None,
               "build_s_total": (mm["build_ms_total"] / 1e3) if "build_ms_total" in mm else None,
-              "step_profile_s": m["timing"].get("step_profile_s")}}
+              "step_profile_s": m["timing"].get("step_profile_s"),
+              "traffic": {{"cz_time_s": m["cz_travel_time_s"]["mean"], "idle_s": m["idle_time_s"]["mean"],
+                          "span_fuel_ml": m["fuel_akcelik_span_ml"]["mean"],
+                          "trip_s": m["safety"]["mean_trip_duration_s"],
+                          "fuel_g_per_km": m["fuel_sumo_g_per_km"], "completed": m["completed"]}},
+              "safety": {{k: m["safety"][k] for k in ("collisions", "emergency_braking", "teleports")}},
+              "plan_latency_median_s": mm.get("plan_latency_median_s"),
+              "plan_latency_max_s": mm.get("plan_latency_max_s")}}
     if "platoons" in mm:
         from controller.analysis.simbench import solve_time_summary
         extra["solve_times"] = solve_time_summary(
@@ -201,6 +223,7 @@ def simulation_throughput(end_s: float = 3600.0, step_s: float = 0.1, seed: int 
         "cpu_ratio_to_plain": {name: results[name]["cpu_s"] / plain["cpu_s"]
                                for name in ("snapshot_only", *methods)},
         "step_profile_ms": step_profile(results, step_s),
+        "plan_latency": latency_comparison(results),
         "peak_rss_mb": {name: results[name]["peak_rss_mb"] for name in results},
     }
 
@@ -225,6 +248,36 @@ def step_profile(results: dict[str, dict[str, Any]], step_s: float) -> dict[str,
         row["other"] = 1e3 * (r["wall_s"] - sum(phases.values())) / steps
         row["total"] = 1e3 * r["wall_s"] / steps
         out[name] = row
+    return out
+
+
+def latency_comparison(results: dict[str, dict[str, Any]], reference: str = "1+n+1",
+                       runs: Sequence[str] = LATENCY_RUNS) -> dict[str, dict[str, Any]]:
+    """Each ``plan_latency_s`` run against the instant coordinator (``reference``): its traffic
+    metrics (:data:`TRAFFIC_METRICS`), their change in % of the reference's, the change in completed
+    trips, the safety counts it adds (:data:`SAFETY_COUNTS`; SUMO's own, collision checks on) and the
+    plans' simulated latency. Runs missing from ``results`` (not measured) are left out; so is
+    everything when the reference is missing."""
+    ref = results.get(reference)
+    if not ref or "traffic" not in ref:
+        return {}
+    out: dict[str, dict[str, Any]] = {}
+    for name in runs:
+        r = results.get(name)
+        if not r or "traffic" not in r:
+            continue
+        change = {}
+        for key in TRAFFIC_METRICS:
+            base, value = ref["traffic"][key], r["traffic"][key]
+            change[key] = 100.0 * (value - base) / base if base else None
+        out[name] = {
+            "traffic": dict(r["traffic"]),
+            "change_pct": change,
+            "completed_change": r["traffic"]["completed"] - ref["traffic"]["completed"],
+            "added_safety_events": {k: r["safety"][k] - ref["safety"][k] for k in SAFETY_COUNTS},
+            "plan_latency_median_s": r.get("plan_latency_median_s"),
+            "plan_latency_max_s": r.get("plan_latency_max_s"),
+        }
     return out
 
 
