@@ -132,7 +132,8 @@ class PlatoonMethod(Method):
         self.counts = {"platoons_formed": 0, "plans": 0, "replans": 0, "fallbacks": 0,
                        "missed_window_replans": 0, "trailing_lost": 0, "lead_lost": 0,
                        "members_left": 0, "replans_skipped": 0, "platoons_cut": 0,
-                       "failsafe_replans": 0, "rescue_solves": 0, "rescued_plans": 0}
+                       "failsafe_replans": 0, "rescue_solves": 0, "rescued_plans": 0,
+                       "latency_too_late": 0}
         self.follower = PlanFollower(params, self.name, bool(opts["failsafes"]),
                                      float(opts["failsafe_margin_m"]))
         """Each step's commands of the following platoons (:mod:`.plan_following`)."""
@@ -261,6 +262,18 @@ class PlatoonMethod(Method):
             t_plan = snap.time_s + self._latency_estimate_s
             plan_psnap = (psnap if self._latency_estimate_s <= 0.0
                           else self.predictor.platoon_at(snap, psnap, ahead, t_plan))
+            if (self._latency_estimate_s > 0.0
+                    and -plan_psnap.lead.position_m <= float(self.opts["min_plan_distance_m"])):
+                # the lead is at the line before a plan could apply: as for a lead too near it,
+                # nothing to plan, and a running platoon is left to SUMO until its lead crosses
+                self.counts["latency_too_late"] += 1
+                if previous is not None:
+                    if previous.following:
+                        self._to_release.update(v for v in (previous.lead_id, previous.trailing_id,
+                                                             *previous.guided_ids) if v)
+                    previous.following = False
+                    previous.next_retry_s = math.inf
+                return False
             terminal = self.timing.terminal_speed(psnap, own_speed)
             plan = self.coordinator.plan(plan_psnap, window, t_plan, warm_start=warm, ahead=ahead,
                                          terminal_speed_mps=terminal)

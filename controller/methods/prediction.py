@@ -26,7 +26,7 @@ if TYPE_CHECKING:
     from controller.snapshot import Snapshot, SnapshotVehicle
 
 __all__ = ["NEWELL_WAVE_TIME_S", "ApproachPredictor", "arrival_time", "clear_time", "free_vehicle_prediction",
-           "green_to_use", "plan_arrays", "plan_state_at"]
+           "green_to_use", "plan_arrays", "plan_holds", "plan_state_at"]
 
 
 def plan_arrays(plan: Plan, vehicle_id: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -39,6 +39,26 @@ def plan_arrays(plan: Plan, vehicle_id: str) -> tuple[np.ndarray, np.ndarray] | 
         j = plan.guided_ids.index(vehicle_id)
         return plan.guided_positions[:, j], plan.guided_speeds[:, j]
     return None
+
+
+#: a running plan predicts a member for a plan's latency only while the member is within this
+#: distance [m] and speed [m/s] of its plan (a lead that missed its window, or that SUMO held
+#: back, is not where its plan says)
+PLAN_HOLDS_M = 2.0
+PLAN_HOLDS_MPS = 1.0
+
+
+def plan_holds(plan: Plan, vehicle: "SnapshotVehicle", now_s: float, until_s: float) -> bool:
+    """Does ``plan`` still describe ``vehicle`` from ``now_s`` to ``until_s``: its plan runs until
+    then (t_f not passed) and the measured state is within :data:`PLAN_HOLDS_M` and
+    :data:`PLAN_HOLDS_MPS` of the planned one now?"""
+    if until_s > float(plan.t_grid[-1]) + 1e-9:
+        return False
+    state = plan_state_at(plan, vehicle.id, now_s)
+    if state is None:
+        return False
+    return (abs(-float(vehicle.dist_to_stop_m) - state[0]) <= PLAN_HOLDS_M
+            and abs(float(vehicle.speed_mps) - state[1]) <= PLAN_HOLDS_MPS)
 
 
 def plan_state_at(plan: Plan, vehicle_id: str, t_abs_s: float) -> tuple[float, float] | None:
@@ -202,10 +222,13 @@ class ApproachPredictor:
         return predicted
 
     def vehicle(self, snap: "Snapshot", vehicle: "SnapshotVehicle", leader: AheadTrajectory | None,
-                leader_length_m: float | None) -> AheadTrajectory:
-        """Predicted trajectory of ``vehicle`` behind the predicted ``leader`` (None: free)."""
+                leader_length_m: float | None, plan_until_s: float | None = None) -> AheadTrajectory:
+        """Predicted trajectory of ``vehicle`` behind the predicted ``leader`` (None: free).
+
+        ``plan_until_s``: the plan that covers the vehicle predicts it only if it still describes
+        it (:func:`plan_holds`) until then; else it is predicted as a free vehicle."""
         plan = self.plan_of(vehicle.id)
-        if plan is not None:
+        if plan is not None and (plan_until_s is None or plan_holds(plan, vehicle, snap.time_s, plan_until_s)):
             arrays = plan_arrays(plan, vehicle.id)
             if arrays is not None:
                 return AheadTrajectory(vehicle.id, plan.t_grid, arrays[0],
@@ -234,13 +257,13 @@ class ApproachPredictor:
     def platoon_at(self, snap: "Snapshot", psnap: PlatoonSnapshot, ahead: AheadTrajectory | None,
                    t_s: float) -> PlatoonSnapshot:
         """The platoon's state predicted for ``t_s`` (a plan's request time plus its latency): each
-        member by :meth:`vehicle`, behind the prediction of the vehicle ahead of it, kept in order
-        front to back."""
+        member by :meth:`vehicle` (by its running plan only where that plan still holds until
+        ``t_s``), behind the prediction of the vehicle ahead of it, kept in order front to back."""
         leader, leader_length = ahead, (None if ahead is None else ahead.length_m)
         out: list[PlanVehicle] = []
         for pv in psnap.vehicles:
             v = snap.vehicles[pv.vehicle_id]
-            traj = self.vehicle(snap, v, leader, leader_length)
+            traj = self.vehicle(snap, v, leader, leader_length, plan_until_s=t_s)
             x, speed = traj.at(t_s)
             x = float(np.ravel(x)[0])
             if out:                      # keep the order front to back
