@@ -66,6 +66,11 @@ def test_benchmark_quick_writes_all_sections(tmp_path):
         assert all(np.isfinite(v) for v in row["change_pct"].values() if v is not None)
         assert row["added_safety_events"]["collisions"] == 0
     assert "plan_latency_s against an instant coordinator" in proc.stdout
+    # the targets table reads this invocation's figures
+    targets = {(t["target"], t["measure"]): t for t in data["targets"]}
+    assert targets[("1+n+1", "wall time x plain SUMO")]["value"] == pytest.approx(sim["ratio_to_plain"]["1+n+1"])
+    assert all(t["value"] is not None for t in data["targets"] if not t["target"].startswith("n = 10"))
+    assert "issue 19's targets" in proc.stdout
     assert data["batch"]["jobs1_wall_s"] > 0 and data["batch"]["jobs2_wall_s"] > 0
     assert "simulation:" in proc.stdout
     # an existing file is kept

@@ -75,6 +75,26 @@ def test_latency_comparison_is_relative_to_the_instant_coordinator():
     assert latency_comparison({"1+n+1_latency_1s": _traffic_run()}) == {}
 
 
+def test_target_rows_read_the_invocations_figures(benchmark):
+    sim = {"ratio_to_plain": {"snapshot_only": 2.0, "none": 1.5, "1+n+1": 8.0},
+           "runs": {"1+n+1": {"solve_times": {"p95_ms": 40.0, "max_ms": 900.0}}},
+           "plan_latency": {"1+n+1_latency_1s": {
+               "change_pct": {"cz_time_s": 0.5, "idle_s": -2.5, "span_fuel_ml": 1.0, "trip_s": 9.0},
+               "added_safety_events": {"collisions": 0, "emergency_braking": 0, "teleports": -1}}}}
+    ocp = [{"solver": "ipopt", "n": 10, "horizon_s": 25.0, "cold_ms_median": 2500.0},
+           {"solver": "fatrop", "n": 10, "horizon_s": 25.0, "cold_ms_median": 100.0}]
+    rows = {(r["target"], r["measure"]): r for r in benchmark.target_rows(ocp, sim)}
+    by_name = [(r["target"], r["value"], r["met"]) for r in benchmark.target_rows(ocp, sim)]
+    assert by_name[:4] == [("snapshot_only", 2.0, False), ("none", 1.5, True), ("1+n+1", 8.0, False),
+                           ("1+n+1_receding", None, None)]          # not run: not measured
+    assert [v for _, v, _ in by_name[4:7]] == [40.0, 900.0, 2500.0]  # IPOPT's n = 10, not fatrop's
+    latency = [r for r in rows.values() if r["target"] == "plan_latency_s"]
+    assert latency[0]["value"] == 2.5 and latency[0]["met"] is False   # |idling| change; trip not a target
+    assert latency[1]["value"] == 0 and latency[1]["met"] is True       # fewer teleports add nothing
+    nothing = benchmark.target_rows([], None)
+    assert len(nothing) == len(benchmark.TARGETS) and all(r["met"] is None for r in nothing)
+
+
 # ------------------------------------------------------------------ options and --out, before any work
 
 SCRIPT = ROOT / "scripts" / "benchmark.py"

@@ -43,7 +43,8 @@ one-hour runs without the hour-long receding-horizon run).
 
 Writes a JSON file (``--out``, default ./benchmark.json; an existing file is kept unless
 ``--overwrite``): ``{"schema", "created_utc", "config", "machine", "ocp": [...], "pso": [...],
-"growth": {...}, "sim": {...}, "batch": {...}}``. ``--quick`` (n = 2, 4; horizons 15, 25;
+"growth": {...}, "sim": {...}, "batch": {...}, "targets": [...]}``; ``targets`` (also printed last) holds
+issue 19's targets with the value this invocation measured and whether it is met (:func:`target_rows`). ``--quick`` (n = 2, 4; horizons 15, 25;
 one seed; PSO 2 s; fatrop for n = 2 only; growth n = 2, N = 25, 50) finishes in well under a minute. Exit status 0 on success,
 2 for bad options (each named in a one-line error), an unusable ``--out`` (missing parent folder, a
 folder, an existing file without ``--overwrite``; all checked before any work) or a failed final
@@ -477,6 +478,48 @@ def print_step_profile(profile: dict) -> None:
         print(f"{name:<16} " + " ".join(f"{_fmt(row.get(p), '.3f'):>13}" for p in phases))
 
 
+#: issue 19's targets: (name, what it is measured on, limit, unit)
+TARGETS: tuple[tuple[str, str, float, str], ...] = (
+    ("snapshot_only", "wall time x plain SUMO", 1.3, "x"),
+    ("none", "wall time x plain SUMO", 1.6, "x"),
+    ("1+n+1", "wall time x plain SUMO", 3.0, "x"),
+    ("1+n+1_receding", "wall time x plain SUMO", 20.0, "x"),
+    ("1+n+1 plans", "95th percentile of the closed-loop solve times", 50.0, "ms"),
+    ("1+n+1 plans", "slowest closed-loop solve", 500.0, "ms"),
+    ("n = 10, 25 s", "IPOPT cold solve (median of the seeds)", 1000.0, "ms"),
+    ("plan_latency_s", "largest |change| of CZ time, idling, span fuel against latency 0", 2.0, "%"),
+    ("plan_latency_s", "collisions, emergency braking and teleports added", 0.0, "events"),
+)
+
+
+def target_rows(ocp_rows: list[dict], sim: dict | None) -> list[dict]:
+    """Each of :data:`TARGETS` with the value this invocation measured (None where it measured
+    nothing for it: a part skipped, a run not chosen) and whether it is met (value <= limit)."""
+    runs = (sim or {}).get("runs", {})
+    ratio = (sim or {}).get("ratio_to_plain", {})
+    solve = (runs.get("1+n+1") or {}).get("solve_times") or {}
+    cold = [r["cold_ms_median"] for r in ocp_rows
+            if r["solver"] == "ipopt" and r["n"] == 10 and r["horizon_s"] == 25.0]
+    latency = list(((sim or {}).get("plan_latency") or {}).values())
+    change = [abs(row["change_pct"][k]) for row in latency for k in ("cz_time_s", "idle_s", "span_fuel_ml")
+              if row["change_pct"][k] is not None]
+    values = [ratio.get("snapshot_only"), ratio.get("none"), ratio.get("1+n+1"), ratio.get("1+n+1_receding"),
+              solve.get("p95_ms"), solve.get("max_ms"), cold[0] if cold and cold[0] is not None else None,
+              max(change) if change else None,
+              sum(max(0, e) for row in latency for e in row["added_safety_events"].values()) if latency else None]
+    return [{"target": name, "measure": what, "limit": limit, "unit": unit, "value": value,
+             "met": None if value is None else bool(value <= limit)}
+            for (name, what, limit, unit), value in zip(TARGETS, values)]
+
+
+def print_targets(rows: list[dict]) -> None:
+    print("\nissue 19's targets (met: value <= limit; '-' not measured in this invocation):")
+    for r in rows:
+        met = "-" if r["met"] is None else ("met" if r["met"] else "NOT met")
+        print(f"  {r['target']:<16} {r['measure']:<66} {_fmt(r['value'], '.2f'):>9} <= "
+              f"{r['limit']:g} {r['unit']:<6} {met}")
+
+
 def print_latency(comparison: dict) -> None:
     """The plan_latency_s table (simbench.latency_comparison): traffic against an instant coordinator."""
     if not comparison:
@@ -518,12 +561,14 @@ def main(argv: list[str] | None = None) -> int:
               "growth": growth, "total_s": time.perf_counter() - t0}
     if sim is not None:
         result["sim"], result["batch"] = sim, batch
+    result["targets"] = target_rows(ocp_rows, sim)
     if ocp_rows or pso_rows:
         print_tables(ocp_rows, pso_rows)
     if growth is not None:
         print_growth(growth)
     if sim is not None:
         print_sim(sim, batch)
+    print_targets(result["targets"])
     error = write_result(out, json.dumps(result, indent=1, default=float))
     if error:
         print(f"benchmark.py: {error}", file=sys.stderr)
