@@ -33,7 +33,7 @@ from controller.blov import BLOV_SOURCE, BlovDriver
 from controller.methods import Method, MethodContext, create_method
 from controller.recorder import Recorder
 from controller.signal import vehicle_green_windows
-from controller.snapshot import FUEL_EXIT_DISTANCE_M, Snapshot, SnapshotReader, ZoneLayout
+from controller.snapshot import CAV, FUEL_EXIT_DISTANCE_M, HDV, Snapshot, SnapshotReader, ZoneLayout
 
 __all__ = ["ControllerListener", "SUMO_DEFAULT_LANE_CHANGE_MODE", "STEP_PHASES"]
 
@@ -133,9 +133,16 @@ class ControllerListener(traci.StepListener):
         context = MethodContext(self.params, self.layout, self.reader.step_length_s,
                                 lambda vid: vehicle_green_windows(self.sim, vid, tls),
                                 output_dir=self.output_dir, colour_roles=self.colour_roles,
-                                type_decel_mps2=self.reader.type_decel_mps2)
+                                type_decel_mps2=self.reader.type_decel_mps2,
+                                blov_kinds=self._blov_kinds())
         self.method.on_start(context)
         self._started = True
+
+    def _blov_kinds(self) -> frozenset[str]:
+        """The kinds BLOV drives when no method commands them (:attr:`MethodContext.blov_kinds`)."""
+        if self.blov is None:
+            return frozenset()
+        return frozenset(k for k, on in ((HDV, self.blov.hdvs), (CAV, self.blov.cavs)) if on)
 
     def step(self, t: float = 0) -> bool:
         """One controller step; called by SUMO's step manager after every ``simulationStep``."""

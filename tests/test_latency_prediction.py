@@ -62,3 +62,52 @@ def test_a_plan_is_not_used_off_its_state_or_beyond_its_end():
     slower = _lead(100.0, 8.5)
     assert not plan_holds(PLAN, slower, 10.0, 11.0)
     assert plan_holds(PLAN, _lead(100.0 + PLAN_HOLDS_M - 0.5, 10.5), 10.0, 11.0)
+
+
+def _vehicle(vid: str, kind: str, dist_m: float, speed_mps: float, back_m: float = float("inf")):
+    return SnapshotVehicle(vid, kind, "N2C_0", 1400.0, dist_m, speed_mps, 0.0, CZ, "N2C_0", "",
+                           float("inf"), "", back_m, 5.0, 2.5, kind.lower())
+
+
+def _platoon(vehicles, now_s, at_s, blov_kinds, red_until_s=60.0):
+    snap = SimpleNamespace(time_s=now_s, step_length_s=0.1, vehicles={v.id: v for v in vehicles})
+    pvs = [PlanVehicle(v.id, v.kind, -v.dist_to_stop_m, v.speed_mps, 0.0) for v in vehicles]
+    psnap = PlatoonSnapshot(pvs[0], tuple(pvs[1:-1]), pvs[-1])
+    pred = ApproachPredictor(Params(), PLATOON_DEFAULTS, 11.6, 150.0, 0.0, plan_of=lambda vid: None,
+                             signal_windows=lambda vid: SignalInfo("C", 0, 0.0, ((red_until_s, red_until_s + 30.0),), 70.0))
+    return pred.platoon_at(snap, psnap, None, at_s, blov_kinds).vehicles
+
+
+def test_guided_vehicles_are_rolled_out_by_the_blov_step_the_run_applies():
+    from controller.blov import blov_speed_commands
+
+    # an HDV 12 m behind the lead (BLOV slows it), one 40 m behind that (it closes up), a trailing CAV
+    vehicles = [_vehicle("lead", CAV, 300.0, 10.0), _vehicle("h1", "HDV", 312.0, 10.0),
+                _vehicle("h2", "HDV", 352.0, 8.0), _vehicle("trail", CAV, 372.0, 8.0, back_m=30.0)]
+    predicted = _platoon(vehicles, 10.0, 11.0, {"HDV", "CAV"})
+    # the same law stepped by hand: every member under BLOV, the lead free, the last one's follower
+    # 30 m behind it throughout
+    params = Params()
+    x = np.array([-v.dist_to_stop_m for v in vehicles])
+    v = np.array([u.speed_mps for u in vehicles])
+    for _ in range(10):
+        front = np.r_[np.inf, x[:-1] - x[1:]]
+        back = np.r_[x[:-1] - x[1:], 30.0]
+        _, v = blov_speed_commands(v, front, back, params, 0.1)
+        x = x + v * 0.1
+    assert [p.position_m for p in predicted] == pytest.approx(x.tolist(), abs=1e-9)
+    assert [p.speed_mps for p in predicted] == pytest.approx(v.tolist(), abs=1e-9)
+    assert predicted[1].speed_mps < 10.0          # too close to the lead: it slows, not to v*
+
+
+def test_without_blov_the_free_prediction_is_kept_and_a_red_still_holds():
+    vehicles = [_vehicle("lead", CAV, 300.0, 10.0), _vehicle("h1", "HDV", 312.0, 10.0),
+                _vehicle("trail", CAV, 340.0, 10.0)]
+    free = _platoon(vehicles, 10.0, 11.0, ())
+    # the lead by the free-vehicle model, towards v* = 11.6, not BLOV's free speed (2p - 1) v_max
+    rolled = _platoon(vehicles, 10.0, 11.0, {"HDV", "CAV"})
+    assert 10.0 < free[0].speed_mps <= 11.6 < rolled[0].speed_mps
+    # a lead 3 m before the line at a red: BLOV alone would drive it across, the red holds it
+    near = [_vehicle("lead", CAV, 3.0, 10.0), _vehicle("h1", "HDV", 20.0, 10.0), _vehicle("trail", CAV, 40.0, 10.0)]
+    held = _platoon(near, 10.0, 11.0, {"HDV", "CAV"})
+    assert held[0].position_m <= 0.0

@@ -63,6 +63,9 @@ class MethodContext:
     type_decel_mps2: Callable[[str], "float | None"] = lambda type_id: None
     """vType id -> SUMO's decel of the vType [m/s^2] (None if unknown): the deceleration SUMO's
     red-light and safe-speed checks assume for its vehicles."""
+    blov_kinds: frozenset[str] = frozenset()
+    """The vehicle kinds (``HDV``, ``CAV``) the run drives by BLOV in the zones when no method
+    commands them: HDVs unless BLOV is off, CAVs with ``blov_uncommanded_cavs``."""
 
 
 class Method:

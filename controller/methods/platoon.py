@@ -261,7 +261,8 @@ class PlatoonMethod(Method):
             warm = previous.plan.warm_start if previous is not None and previous.following else None
             t_plan = snap.time_s + self._latency_estimate_s
             plan_psnap = (psnap if self._latency_estimate_s <= 0.0
-                          else self.predictor.platoon_at(snap, psnap, ahead, t_plan))
+                          else self.predictor.platoon_at(snap, psnap, ahead, t_plan,
+                                                         self.context.blov_kinds if self.context else ()))
             if (self._latency_estimate_s > 0.0
                     and -plan_psnap.lead.position_m <= float(self.opts["min_plan_distance_m"])):
                 # the lead is at the line before a plan could apply: as for a lead too near it,

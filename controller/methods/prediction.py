@@ -10,14 +10,14 @@ approach, from the stop line back.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any, Callable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Container, Mapping
 
 import numpy as np
 
 from cloud_coordinator import AheadTrajectory
 from cloud_coordinator.approach import earliest_arrival_s
 from cloud_coordinator.coordinator import Plan
-from cloud_coordinator.models import krauss_required_gap
+from cloud_coordinator.models import blov_acceleration, krauss_required_gap
 from cloud_coordinator.params import Params
 from cloud_coordinator.platoon import PlanVehicle, PlatoonSnapshot
 
@@ -40,6 +40,10 @@ def plan_arrays(plan: Plan, vehicle_id: str) -> tuple[np.ndarray, np.ndarray] | 
         return plan.guided_positions[:, j], plan.guided_speeds[:, j]
     return None
 
+
+#: where [m before the line] the BLOV roll-out of a plan's latency stops a vehicle at a red (the
+#: free-vehicle prediction's stop)
+STOP_OFFSET_M = 0.5
 
 #: a running plan predicts a member for a plan's latency only while the member is within this
 #: distance [m] and speed [m/s] of its plan (a lead that missed its window, or that SUMO held
@@ -221,6 +225,18 @@ class ApproachPredictor:
             previous = v
         return predicted
 
+    def green_for(self, snap: "Snapshot", vehicle: "SnapshotVehicle") -> float:
+        """When [s] the vehicle may cross the line at the earliest: the start of the green it will
+        use (now when its signal is unknown)."""
+        info = self.signal_windows(vehicle.id)
+        if info is None or not info.windows:
+            return float(snap.time_s)
+        if self.use_windows:
+            return green_to_use(list(info.windows), snap.time_s, float(vehicle.dist_to_stop_m),
+                                float(vehicle.speed_mps), self.v_star_mps,
+                                float(self.params.a_max_mps2), self.yellow_pass_s)
+        return float(info.windows[0][0])
+
     def vehicle(self, snap: "Snapshot", vehicle: "SnapshotVehicle", leader: AheadTrajectory | None,
                 leader_length_m: float | None, plan_until_s: float | None = None) -> AheadTrajectory:
         """Predicted trajectory of ``vehicle`` behind the predicted ``leader`` (None: free).
@@ -233,15 +249,7 @@ class ApproachPredictor:
             if arrays is not None:
                 return AheadTrajectory(vehicle.id, plan.t_grid, arrays[0],
                                        np.maximum(arrays[1], 0.0), vehicle.length_m)
-        info = self.signal_windows(vehicle.id)
-        if info is None or not info.windows:
-            green = snap.time_s
-        elif self.use_windows:
-            green = green_to_use(list(info.windows), snap.time_s, float(vehicle.dist_to_stop_m),
-                                 float(vehicle.speed_mps), self.v_star_mps,
-                                 float(self.params.a_max_mps2), self.yellow_pass_s)
-        else:
-            green = info.windows[0][0]
+        green = self.green_for(snap, vehicle)
         spacing = (leader_length_m or 0.0) + float(vehicle.min_gap_m)
         target = self.v_star_mps
         if self.keeps_speed:
@@ -255,20 +263,74 @@ class ApproachPredictor:
         return AheadTrajectory(vehicle.id, t, x, v, vehicle.length_m)
 
     def platoon_at(self, snap: "Snapshot", psnap: PlatoonSnapshot, ahead: AheadTrajectory | None,
-                   t_s: float) -> PlatoonSnapshot:
-        """The platoon's state predicted for ``t_s`` (a plan's request time plus its latency): each
-        member by :meth:`vehicle` (by its running plan only where that plan still holds until
-        ``t_s``), behind the prediction of the vehicle ahead of it, kept in order front to back."""
+                   t_s: float, blov_kinds: Container[str] = ()) -> PlatoonSnapshot:
+        """The platoon's state predicted for ``t_s`` (a plan's request time plus its latency), front
+        to back: a member whose running plan still holds until ``t_s`` by that plan; a member of a
+        kind in ``blov_kinds`` (those BLOV drives in the run: HDVs, and CAVs without a command with
+        ``blov_uncommanded_cavs``) by the BLOV law the run drives it with, rolled out at the step
+        length behind the members predicted ahead of it (the lead behind ``ahead``), but never
+        further than its free-vehicle prediction, which holds it at a red; any other by
+        :meth:`vehicle`. Kept in order front to back."""
+        now = float(snap.time_s)
+        members = [snap.vehicles[pv.vehicle_id] for pv in psnap.vehicles]
         leader, leader_length = ahead, (None if ahead is None else ahead.length_m)
-        out: list[PlanVehicle] = []
-        for pv in psnap.vehicles:
-            v = snap.vehicles[pv.vehicle_id]
+        trajs: list[AheadTrajectory] = []
+        planned: list[bool] = []
+        for v in members:
+            plan = self.plan_of(v.id)
+            holds = plan is not None and plan_holds(plan, v, now, t_s)
             traj = self.vehicle(snap, v, leader, leader_length, plan_until_s=t_s)
-            x, speed = traj.at(t_s)
-            x = float(np.ravel(x)[0])
-            if out:                      # keep the order front to back
-                x = min(x, out[-1].position_m - float(leader_length or v.length_m))
-            out.append(PlanVehicle(pv.vehicle_id, pv.kind, x, max(0.0, float(np.ravel(speed)[0])), 0.0))
+            trajs.append(traj)
+            planned.append(holds and plan_arrays(plan, v.id) is not None)
             leader, leader_length = traj, v.length_m
+        state = [tuple(float(np.ravel(a)[0]) for a in traj.at(t_s)) for traj in trajs]
+        driven = [i for i, v in enumerate(members) if v.kind in blov_kinds and not planned[i]]
+        if driven and t_s > now + 1e-9:
+            greens = {i: self.green_for(snap, members[i]) for i in driven}
+            rolled = self._blov_rollout(members, trajs, greens, ahead, now, t_s, float(snap.step_length_s))
+            for i in driven:
+                state[i] = rolled[i]
+        out: list[PlanVehicle] = []
+        for pv, v, (x, speed) in zip(psnap.vehicles, members, state):
+            if out:                      # keep the order front to back
+                x = min(x, out[-1].position_m - float(members[len(out) - 1].length_m))
+            out.append(PlanVehicle(pv.vehicle_id, pv.kind, x, max(0.0, speed), 0.0))
         guided = out[1:-1] if psnap.trailing is not None else out[1:]
         return PlatoonSnapshot(out[0], tuple(guided), out[-1] if psnap.trailing is not None else None)
+
+    def _blov_rollout(self, members: list, trajs: list[AheadTrajectory], greens: Mapping[int, float],
+                      ahead: AheadTrajectory | None, now_s: float, t_s: float,
+                      step_s: float) -> list[tuple[float, float]]:
+        """(position, speed) at ``t_s`` of each member: the driven ones (the keys of ``greens``) by
+        the BLOV step the run applies (:func:`controller.blov.blov_speed_commands`' law: ``v + a dt``,
+        at least v_min; position by the new speed), stopped at the line before their green
+        (``greens``: when each may cross; SUMO stops them at a red), the others along ``trajs``;
+        headways are front-bumper differences, the last member's follower kept at its measured
+        headway."""
+        driven = sorted(greens)
+        params = self.params
+        steps = max(1, int(round((t_s - now_s) / max(step_s, 1e-3))))
+        h = (t_s - now_s) / steps
+        x = np.array([-float(v.dist_to_stop_m) for v in members])
+        v = np.array([float(u.speed_mps) for u in members])
+        back = float(members[-1].headway_back_m)
+        pick = np.array(driven, dtype=np.intp)
+        others = [i for i in range(len(members)) if i not in set(driven)]
+        for k in range(steps):
+            t = now_s + k * h
+            front = np.empty_like(x)
+            front[0] = (float(np.ravel(ahead.at(t)[0])[0]) - x[0]) if ahead is not None else np.inf
+            front[1:] = x[:-1] - x[1:]
+            behind = np.append(x[:-1] - x[1:], back)
+            accel = np.asarray(blov_acceleration(v[pick], front[pick], behind[pick], params), float)
+            v_new, x_new = v.copy(), x.copy()
+            v_new[pick] = np.maximum(float(params.v_min_mps), v[pick] + accel * h)
+            x_new[pick] = x[pick] + v_new[pick] * h
+            for i in driven:
+                if x_new[i] > -STOP_OFFSET_M and t + h < greens[i] - 1e-9:
+                    x_new[i], v_new[i] = max(x[i], -STOP_OFFSET_M), 0.0
+            for i in others:
+                xi, vi = trajs[i].at(t + h)
+                x_new[i], v_new[i] = float(np.ravel(xi)[0]), float(np.ravel(vi)[0])
+            x, v = x_new, v_new
+        return [(float(a), float(b)) for a, b in zip(x, v)]
