@@ -268,9 +268,9 @@ class ApproachPredictor:
         to back: a member whose running plan still holds until ``t_s`` by that plan; a member of a
         kind in ``blov_kinds`` (those BLOV drives in the run: HDVs, and CAVs without a command with
         ``blov_uncommanded_cavs``) by the BLOV law the run drives it with, rolled out at the step
-        length behind the members predicted ahead of it (the lead behind ``ahead``), but never
-        further than its free-vehicle prediction, which holds it at a red; any other by
-        :meth:`vehicle`. Kept in order front to back."""
+        length behind the members predicted ahead of it (the lead behind ``ahead``) and stopped at
+        the line before its green (:meth:`_blov_rollout`); any other by :meth:`vehicle`. Kept in
+        order front to back."""
         now = float(snap.time_s)
         members = [snap.vehicles[pv.vehicle_id] for pv in psnap.vehicles]
         leader, leader_length = ahead, (None if ahead is None else ahead.length_m)
@@ -291,7 +291,7 @@ class ApproachPredictor:
             for i in driven:
                 state[i] = rolled[i]
         out: list[PlanVehicle] = []
-        for pv, v, (x, speed) in zip(psnap.vehicles, members, state):
+        for pv, (x, speed) in zip(psnap.vehicles, state):
             if out:                      # keep the order front to back
                 x = min(x, out[-1].position_m - float(members[len(out) - 1].length_m))
             out.append(PlanVehicle(pv.vehicle_id, pv.kind, x, max(0.0, speed), 0.0))
@@ -315,7 +315,7 @@ class ApproachPredictor:
         v = np.array([float(u.speed_mps) for u in members])
         back = float(members[-1].headway_back_m)
         pick = np.array(driven, dtype=np.intp)
-        others = [i for i in range(len(members)) if i not in set(driven)]
+        others = sorted(set(range(len(members))) - set(driven))
         for k in range(steps):
             t = now_s + k * h
             front = np.empty_like(x)
