@@ -103,7 +103,7 @@ elif spec["kind"] == "snapshot":
 else:
     from controller.runs.config import RunConfig
     from controller.runs.runner import RunSpec, run_one
-    from cloud_coordinator.params import Params
+    from controller.analysis.simbench import SAFETY_COUNTS
     cfg = RunConfig(scenario=spec["scenario"], demand=spec["demand"], method=spec["method"],
                     method_options=spec["options"], end_s=spec["end_s"], step_length_s=spec["step_s"],
                     seed=spec["seed"])
@@ -121,7 +121,7 @@ else:
                           "span_fuel_ml": m["fuel_akcelik_span_ml"]["mean"],
                           "trip_s": m["safety"]["mean_trip_duration_s"],
                           "fuel_g_per_km": m["fuel_sumo_g_per_km"], "completed": m["completed"]}},
-              "safety": {{k: m["safety"][k] for k in ("collisions", "emergency_braking", "teleports")}},
+              "safety": {{k: m["safety"][k] for k in SAFETY_COUNTS}},
               "plan_latency_median_s": mm.get("plan_latency_median_s"),
               "plan_latency_max_s": mm.get("plan_latency_max_s")}}
     if "platoons" in mm:
