@@ -73,7 +73,6 @@ def test_fixed_latency_delays_every_first_command_by_the_latency(runs):
     assert metrics["safety"]["collisions"] == 0 and metrics["safety"]["emergency_braking"] == 0
     # no plan is asked for a state past the stop line (a stale plan extrapolated over the latency)
     assert not [r for r in mm["fallback_reasons"] if r.startswith("exception:")], mm["fallback_reasons"]
-    assert mm["latency_too_late"] >= 0
 
 
 def test_measured_latency_is_the_solvers_wall_time(runs):

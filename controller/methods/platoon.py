@@ -269,11 +269,7 @@ class PlatoonMethod(Method):
                 # nothing to plan, and a running platoon is left to SUMO until its lead crosses
                 self.counts["latency_too_late"] += 1
                 if previous is not None:
-                    if previous.following:
-                        self._to_release.update(v for v in (previous.lead_id, previous.trailing_id,
-                                                             *previous.guided_ids) if v)
-                    previous.following = False
-                    previous.next_retry_s = math.inf
+                    self._hand_to_sumo(previous, math.inf)
                 return False
             terminal = self.timing.terminal_speed(psnap, own_speed)
             plan = self.coordinator.plan(plan_psnap, window, t_plan, warm_start=warm, ahead=ahead,
@@ -342,8 +338,7 @@ class PlatoonMethod(Method):
             act.next_retry_s = snap.time_s + float(self.opts["retry_period_s"])
             if previous is not None and previous.following:
                 # the CAVs hold the last commanded speed until released: hand them to SUMO
-                self._to_release.update(v for v in (previous.lead_id, previous.trailing_id,
-                                                    *previous.guided_ids) if v)
+                self._to_release.update(previous.member_ids)
             log.info("t=%.1f platoon %s: fallback (%s); CAVs follow SUMO", snap.time_s, lead.id, reason)
         self.active[lead.id] = act
         for vid in members:
@@ -373,8 +368,12 @@ class PlatoonMethod(Method):
         self.fallback_reasons[reason] = self.fallback_reasons.get(reason, 0) + 1
         act.record.fallbacks += 1
         act.record.fallback_reasons.append(reason)
+        self._hand_to_sumo(act, retry_s)
+
+    def _hand_to_sumo(self, act: _Active, retry_s: float) -> None:
+        """Release a following platoon's vehicles to SUMO; its lead may plan again from ``retry_s``."""
         if act.following:
-            self._to_release.update(v for v in (act.lead_id, act.trailing_id, *act.guided_ids) if v)
+            self._to_release.update(act.member_ids)
         act.following = False
         act.next_retry_s = retry_s
 

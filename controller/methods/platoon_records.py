@@ -124,6 +124,12 @@ class ActivePlatoon:
     previous_plan: Plan | None = None
     """The plan the CAVs follow until ``apply_at_s`` (None: they are not commanded until then)."""
 
+    @property
+    def member_ids(self) -> tuple[str, ...]:
+        """Lead, guided vehicles and trailing CAV (if any): the vehicles a following plan commands
+        or predicts."""
+        return (self.lead_id, *self.guided_ids) + ((self.trailing_id,) if self.trailing_id else ())
+
 
 #: the record's fields in their order (the keys of a metrics.json row, before the derived ones)
 _RECORD_FIELDS = tuple(f.name for f in fields(PlatoonRecord))

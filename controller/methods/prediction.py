@@ -237,18 +237,28 @@ class ApproachPredictor:
                                 float(self.params.a_max_mps2), self.yellow_pass_s)
         return float(info.windows[0][0])
 
+    def planned(self, snap: "Snapshot", vehicle: "SnapshotVehicle",
+                until_s: float | None = None) -> AheadTrajectory | None:
+        """The vehicle's trajectory by the running plan that covers it, or None: no plan covers it,
+        or (``until_s`` given) the plan no longer describes it until then (:func:`plan_holds`)."""
+        plan = self.plan_of(vehicle.id)
+        if plan is None or (until_s is not None and not plan_holds(plan, vehicle, snap.time_s, until_s)):
+            return None
+        arrays = plan_arrays(plan, vehicle.id)
+        if arrays is None:
+            return None
+        return AheadTrajectory(vehicle.id, plan.t_grid, arrays[0], np.maximum(arrays[1], 0.0),
+                               vehicle.length_m)
+
     def vehicle(self, snap: "Snapshot", vehicle: "SnapshotVehicle", leader: AheadTrajectory | None,
                 leader_length_m: float | None, plan_until_s: float | None = None) -> AheadTrajectory:
         """Predicted trajectory of ``vehicle`` behind the predicted ``leader`` (None: free).
 
         ``plan_until_s``: the plan that covers the vehicle predicts it only if it still describes
         it (:func:`plan_holds`) until then; else it is predicted as a free vehicle."""
-        plan = self.plan_of(vehicle.id)
-        if plan is not None and (plan_until_s is None or plan_holds(plan, vehicle, snap.time_s, plan_until_s)):
-            arrays = plan_arrays(plan, vehicle.id)
-            if arrays is not None:
-                return AheadTrajectory(vehicle.id, plan.t_grid, arrays[0],
-                                       np.maximum(arrays[1], 0.0), vehicle.length_m)
+        planned = self.planned(snap, vehicle, plan_until_s)
+        if planned is not None:
+            return planned
         green = self.green_for(snap, vehicle)
         spacing = (leader_length_m or 0.0) + float(vehicle.min_gap_m)
         target = self.v_star_mps
@@ -277,11 +287,11 @@ class ApproachPredictor:
         trajs: list[AheadTrajectory] = []
         planned: list[bool] = []
         for v in members:
-            plan = self.plan_of(v.id)
-            holds = plan is not None and plan_holds(plan, v, now, t_s)
-            traj = self.vehicle(snap, v, leader, leader_length, plan_until_s=t_s)
+            by_plan = self.planned(snap, v, t_s)
+            traj = by_plan if by_plan is not None else self.vehicle(snap, v, leader, leader_length,
+                                                                    plan_until_s=t_s)
             trajs.append(traj)
-            planned.append(holds and plan_arrays(plan, v.id) is not None)
+            planned.append(by_plan is not None)
             leader, leader_length = traj, v.length_m
         state = [tuple(float(np.ravel(a)[0]) for a in traj.at(t_s)) for traj in trajs]
         driven = [i for i, v in enumerate(members) if v.kind in blov_kinds and not planned[i]]
